@@ -1,0 +1,194 @@
+"""Virtual antenna arrays: element positions in the radar frame.
+
+The radar frame has x along boresight, y to the left and z up. A virtual channel is a
+transmitter-receiver pair; its virtual element sits at ``p_tx + p_rx`` and, for a
+far-field scatterer in direction ``u``, carries the phase ``(2 pi / lambda) u . p``
+relative to the frame origin (paper Eq. 7). The exact simulator uses the physical
+transmitter and receiver positions; an array known only by its virtual positions is
+modelled as one transmitter at the origin and a receiver at each virtual position.
+
+With time-division multiplexing (TDM) each transmitter fires in its own slot of the
+PRI, so each virtual channel carries a time offset within the chirp period.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from radar_odom.errors import ConfigError
+from radar_odom.radar import RadarConfig
+
+__all__ = ["ArrayGeometry"]
+
+
+def _as_positions(name: str, value: ArrayLike) -> NDArray[np.float64]:
+    arr = np.array(value, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] < 1:
+        raise ConfigError(f"ArrayGeometry.{name} must have shape (n, 3), got {np.shape(value)}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"ArrayGeometry.{name} must be finite")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class ArrayGeometry:
+    """Positions of the transmitters and receivers of each virtual channel.
+
+    Use the constructors :meth:`ura`, :meth:`mimo` and :meth:`from_virtual` rather than
+    the fields directly. The arrays are stored read-only.
+    """
+
+    tx_positions_m: NDArray[np.float64]
+    """(n_virtual, 3) transmitter position of each virtual channel in the radar frame [m]."""
+    rx_positions_m: NDArray[np.float64]
+    """(n_virtual, 3) receiver position of each virtual channel in the radar frame [m]."""
+    channel_time_offsets_s: NDArray[np.float64] = field(default=None)  # type: ignore[assignment]
+    """(n_virtual,) time of each channel's chirp after the start of its chirp period [s]
+    (zero for simultaneous channels, the TX slot for TDM)."""
+    grid_shape: tuple[int, int] | None = None
+    """(n_azimuth, n_elevation) when the virtual elements form a uniform rectangular grid,
+    element (i, j) at index ``i * n_elevation + j``; None otherwise."""
+
+    def __post_init__(self) -> None:
+        tx = _as_positions("tx_positions_m", self.tx_positions_m)
+        rx = _as_positions("rx_positions_m", self.rx_positions_m)
+        if tx.shape != rx.shape:
+            raise ConfigError(
+                f"ArrayGeometry.rx_positions_m must match tx_positions_m {tx.shape}, got {rx.shape}"
+            )
+        n = tx.shape[0]
+        offsets = np.zeros(n) if self.channel_time_offsets_s is None else np.array(
+            self.channel_time_offsets_s, dtype=np.float64
+        )
+        if offsets.shape != (n,) or not np.all(np.isfinite(offsets)) or np.any(offsets < 0):
+            raise ConfigError(
+                f"ArrayGeometry.channel_time_offsets_s must be ({n},) finite non-negative, "
+                f"got shape {offsets.shape}"
+            )
+        offsets.setflags(write=False)
+        if self.grid_shape is not None:
+            na, ne = self.grid_shape
+            if na * ne != n:
+                raise ConfigError(f"ArrayGeometry.grid_shape {self.grid_shape} does not hold {n} elements")
+        object.__setattr__(self, "tx_positions_m", tx)
+        object.__setattr__(self, "rx_positions_m", rx)
+        object.__setattr__(self, "channel_time_offsets_s", offsets)
+
+    @property
+    def n_virtual(self) -> int:
+        """Number of virtual channels."""
+        return self.tx_positions_m.shape[0]
+
+    @property
+    def element_positions_m(self) -> NDArray[np.float64]:
+        """(n_virtual, 3) virtual element positions p_tx + p_rx [m]."""
+        return self.tx_positions_m + self.rx_positions_m
+
+    @property
+    def is_tdm(self) -> bool:
+        """True when the channels do not all sample at the same time."""
+        return bool(np.any(self.channel_time_offsets_s != self.channel_time_offsets_s[0]))
+
+    def steering_phase_rad(self, directions: ArrayLike, wavelength_m: float) -> NDArray[np.float64]:
+        """Far-field phase of every element for unit directions ``u`` (Eq. 7).
+
+        Parameters
+        ----------
+        directions : (..., 3) array
+            Unit vectors in the radar frame.
+        wavelength_m : float
+            Wavelength [m].
+
+        Returns
+        -------
+        (..., n_virtual) array
+            ``(2 pi / lambda) u . p`` [rad].
+        """
+        u = np.asarray(directions, dtype=np.float64)
+        return (2 * np.pi / wavelength_m) * (u @ self.element_positions_m.T)
+
+    @classmethod
+    def from_virtual(
+        cls,
+        element_positions_m: ArrayLike,
+        channel_time_offsets_s: ArrayLike | None = None,
+        grid_shape: tuple[int, int] | None = None,
+    ) -> "ArrayGeometry":
+        """An array known by its virtual element positions only (TX at the origin)."""
+        rx = _as_positions("element_positions_m", element_positions_m)
+        return cls(np.zeros_like(rx), rx, channel_time_offsets_s, grid_shape)
+
+    @classmethod
+    def ura(
+        cls,
+        n_azimuth: int = 8,
+        n_elevation: int = 8,
+        spacing_m: float | None = None,
+        radar: RadarConfig | None = None,
+    ) -> "ArrayGeometry":
+        """A virtual uniform rectangular array in the y-z plane (paper Section II).
+
+        Element (i, j), i = 0..n_azimuth-1 along y and j = 0..n_elevation-1 along z, sits
+        at ``(0, i d, j d)`` and has index ``i * n_elevation + j``.
+
+        Parameters
+        ----------
+        n_azimuth, n_elevation : int
+            Elements along y and z.
+        spacing_m : float, optional
+            Element spacing d [m]; default half the wavelength of ``radar``.
+        radar : RadarConfig, optional
+            Gives the wavelength for the default spacing; default Table I.
+        """
+        for name, value in (("n_azimuth", n_azimuth), ("n_elevation", n_elevation)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ConfigError(f"ArrayGeometry.ura: {name} must be a positive integer, got {value!r}")
+        if spacing_m is None:
+            spacing_m = (radar or RadarConfig()).wavelength_m / 2
+        if not (np.isfinite(spacing_m) and spacing_m > 0):
+            raise ConfigError(f"ArrayGeometry.ura: spacing_m must be positive, got {spacing_m!r}")
+        i, j = np.meshgrid(np.arange(n_azimuth), np.arange(n_elevation), indexing="ij")
+        pos = np.stack([np.zeros(i.size), i.ravel() * spacing_m, j.ravel() * spacing_m], axis=1)
+        return cls.from_virtual(pos, grid_shape=(int(n_azimuth), int(n_elevation)))
+
+    @classmethod
+    def mimo(
+        cls,
+        tx_positions_m: ArrayLike,
+        rx_positions_m: ArrayLike,
+        tdm_slot_s: float | None = None,
+        radar: RadarConfig | None = None,
+    ) -> "ArrayGeometry":
+        """A MIMO array: one virtual channel per (TX, RX) pair, TX-major order.
+
+        Parameters
+        ----------
+        tx_positions_m : (n_tx, 3) array
+            Transmitter positions [m].
+        rx_positions_m : (n_rx, 3) array
+            Receiver positions [m].
+        tdm_slot_s : float, optional
+            Time-division multiplexing: transmitter k fires ``k * tdm_slot_s`` after the
+            start of each chirp period. None for simultaneous (e.g. code-division) channels.
+        radar : RadarConfig, optional
+            With TDM, checks that the slots fit in its PRI (the channels' common slow-time
+            period); the unambiguous velocity of such a radar is lambda / (4 pri_s).
+        """
+        tx = _as_positions("tx_positions_m", tx_positions_m)
+        rx = _as_positions("rx_positions_m", rx_positions_m)
+        n_tx, n_rx = tx.shape[0], rx.shape[0]
+        offsets = np.zeros(n_tx * n_rx)
+        if tdm_slot_s is not None:
+            if not (np.isfinite(tdm_slot_s) and tdm_slot_s > 0):
+                raise ConfigError(f"ArrayGeometry.mimo: tdm_slot_s must be positive, got {tdm_slot_s!r}")
+            if radar is not None and n_tx * tdm_slot_s > radar.pri_s * (1 + 1e-12):
+                raise ConfigError(
+                    f"ArrayGeometry.mimo: {n_tx} TDM slots of tdm_slot_s = {tdm_slot_s * 1e6:.3g} us do not fit in "
+                    f"pri_s = {radar.pri_s * 1e6:.3g} us"
+                )
+            offsets = np.repeat(np.arange(n_tx) * tdm_slot_s, n_rx)
+        return cls(np.repeat(tx, n_rx, axis=0), np.tile(rx, (n_tx, 1)), offsets)
