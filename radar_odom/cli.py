@@ -28,6 +28,15 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _output_file(text: str) -> str:
+    from pathlib import Path
+
+    parent = Path(text).expanduser().resolve().parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"folder {parent} does not exist")
+    return text
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -79,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--moving-fraction", type=_fraction, default=0.0, help="share of moving scatterers (default 0)"
     )
-    sim.add_argument("--out", required=True, help="frame file to write (.h5)")
+    sim.add_argument("--out", type=_output_file, required=True, help="frame file to write (.h5)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(handler=_cmd_simulate)
     return parser

@@ -46,7 +46,13 @@ def save_frame(path: str | os.PathLike[str], frame: Frame) -> Path:
     import h5py
 
     path = Path(path)
-    with h5py.File(path, "w") as f:
+    if not path.parent.is_dir():
+        raise DataFormatError(f"{path}: cannot write, folder {path.parent} does not exist")
+    try:
+        f = h5py.File(path, "w")
+    except OSError as exc:
+        raise DataFormatError(f"{path}: cannot write ({exc})") from None
+    with f:
         f.attrs["format"] = FORMAT_NAME
         f.attrs["format_version"] = FORMAT_VERSION
         f.attrs["start_time_s"] = float(frame.start_time_s)

@@ -225,38 +225,38 @@ def _block_samples(
     centre = (n_b - 1) / 2
     beta_hat = (np.arange(n_b) - centre) / n_b  # |beta_hat| < 1/2
 
-    # Constant phase of each path: carrier and residual video phase, and the factor
+    # Terms per scatterer from its own largest phase excursion |2 pi delta beta|; scatterers
+    # sorted by decreasing term count so that those still needing term k are a leading slice.
+    z = 2 * np.pi * np.max(np.abs(delta_n), axis=0) * float(np.max(np.abs(beta_hat)))
+    n_terms = np.array([_taylor_terms(float(zo), config.tolerance) for zo in z])
+    order = np.argsort(-n_terms, kind="stable")
+    n_terms, tau, delta_n, xbar = n_terms[order], tau[:, order], delta_n[:, order], xbar[order]
+    counts = [int(np.count_nonzero(n_terms > k)) for k in range(int(n_terms.max()))]
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    g = np.empty((rows, int(offsets[-1])), dtype=np.complex64)
+    h = np.empty((int(offsets[-1]), n_b), dtype=np.complex64)
+
+    # Term 0. Constant phase of each path: carrier and residual video phase, and the factor
     # exp(-j 2 pi delta c); reduced modulo one cycle in float64 before the float32 exp.
     cycles = radar.start_frequency_hz * tau - 0.5 * radar.slope_hz_per_s * tau**2 + (delta_n / n_b) * centre
     angle = (-2 * np.pi * (cycles - np.floor(cycles))).astype(np.float32)
-    g0 = np.empty((rows, n_o), dtype=np.complex64)
+    g0 = g[:, :n_o]
     g0.real, g0.imag = np.cos(angle), np.sin(angle)
-    gain = scatterers.amplitudes.astype(np.complex64)
     if config.range_exponent:
-        g0 *= ((2.0 / path_m.reshape(rows, n_o)) ** config.range_exponent).astype(np.float32)
-    g0 *= gain
+        g0 *= ((2.0 / path_m.reshape(rows, n_o)[:, order]) ** config.range_exponent).astype(np.float32)
+    g0 *= scatterers.amplitudes[order].astype(np.complex64)
     h_cycles = np.outer(xbar, np.arange(n_b))
     h_angle = (-2 * np.pi * (h_cycles - np.floor(h_cycles))).astype(np.float32)
-    h0 = np.empty((n_o, n_b), dtype=np.complex64)
+    h0 = h[:n_o]
     h0.real, h0.imag = np.cos(h_angle), np.sin(h_angle)
 
-    # Terms per scatterer from its own largest phase excursion |2 pi delta beta|.
-    z = 2 * np.pi * np.max(np.abs(delta_n), axis=0) * float(np.max(np.abs(beta_hat)))
-    n_terms = np.array([_taylor_terms(float(zo), config.tolerance) for zo in z])
+    # Term k from term k - 1: G_k = G_{k-1} (-j 2 pi delta N) / k, H_k = H_{k-1} beta_hat.
     step = (-2j * np.pi * delta_n).astype(np.complex64)
     beta32 = beta_hat.astype(np.float32)
-    total = int(n_terms.sum())
-    g = np.empty((rows, total), dtype=np.complex64)
-    h = np.empty((total, n_b), dtype=np.complex64)
-    g[:, :n_o], h[:n_o] = g0, h0
-    start, cols = n_o, np.arange(n_o)
-    gk, hk = g0, h0
-    for k in range(1, int(n_terms.max())):
-        keep = n_terms[cols] > k
-        cols = cols[keep]
-        stop = start + cols.size
-        gk = np.multiply(gk[:, keep], step[:, cols], out=g[:, start:stop])
-        gk *= np.float32(1.0 / k)
-        hk = np.multiply(hk[keep], beta32, out=h[start:stop])
-        start = stop
+    for k in range(1, len(counts)):
+        c, lo, hi = counts[k], offsets[k], offsets[k + 1]
+        prev = slice(offsets[k - 1], offsets[k - 1] + c)
+        np.multiply(g[:, prev], step[:, :c], out=g[:, lo:hi])
+        g[:, lo:hi] *= np.float32(1.0 / k)
+        np.multiply(h[prev], beta32, out=h[lo:hi])
     return (g @ h).reshape(n_v, n_lb, n_b)

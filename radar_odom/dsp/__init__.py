@@ -1,0 +1,1 @@
+"""Signal processing stages: range-Doppler spectra, CFAR detection, angle estimation."""
