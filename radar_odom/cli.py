@@ -37,6 +37,44 @@ def _output_file(text: str) -> str:
     return text
 
 
+_MONTE_CARLO_CASES = ("A", "B", "C", "D", "E")
+"""Names of :data:`radar_odom.montecarlo.CASES`, repeated here so that ``--help`` needs no
+import (a test checks that the two agree)."""
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def _case_name(text: str) -> str:
+    name = text.upper()
+    if name not in _MONTE_CARLO_CASES:
+        raise argparse.ArgumentTypeError(f"expected one of {', '.join(_MONTE_CARLO_CASES)}, got {text}")
+    return name
+
+
+def _name_list(text: str) -> list[str]:
+    names = [part.strip() for part in text.split(",") if part.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {text!r}")
+    return names
+
+
+def _output_folder(text: str) -> str:
+    from pathlib import Path
+
+    path = Path(text).expanduser()
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path} is a file, expected a folder")
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"folder {parent} does not exist")
+    return text
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -61,6 +99,68 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         f"truth v = [{v[0]:.4f}, {v[1]:.4f}, {v[2]:.4f}] m/s, "
         f"omega = [{w[0]:.4f}, {w[1]:.4f}, {w[2]:.4f}] rad/s"
     )
+    return 0
+
+
+def _cmd_estimate(args: argparse.Namespace) -> int:
+    import json
+
+    from radar_odom.egomotion.base import AXES, estimate
+    from radar_odom.io import load_frame
+
+    frame = load_frame(args.file)
+    result = estimate(frame, method=args.method)
+    truth = frame.truth
+    if args.json:
+        if truth is None:
+            payload = result.to_json()
+        else:
+            payload = result.to_json(truth.velocity_mps, truth.angular_velocity_radps)
+        print(json.dumps(payload, allow_nan=False))
+        return 0
+    status = "valid" if result.valid else f"invalid ({result.diagnostics.get('reason', 'no reason given')})"
+    print(f"{args.file}: method {result.method or args.method}, {status}, {result.n_detections} detections")
+    std = result.std
+    for label, unit, value, sd, names in (
+        ("velocity", "m/s", result.velocity_mps, std[:3], AXES[:3]),
+        ("angular velocity", "rad/s", result.angular_velocity_radps, std[3:], AXES[3:]),
+    ):
+        parts = ", ".join(f"{n} = {x:+.4f} +- {s:.4f}" for n, x, s in zip(names, value, sd))
+        print(f"  {label} [{unit}]: {parts}")
+    if truth is not None:
+        for label, unit, est, true, names in (
+            ("velocity error", "m/s", result.velocity_mps, truth.velocity_mps, AXES[:3]),
+            ("angular velocity error", "rad/s", result.angular_velocity_radps, truth.angular_velocity_radps, AXES[3:]),
+        ):
+            parts = ", ".join(f"{n} = {e - t:+.4f}" for n, e, t in zip(names, est, true))
+            print(f"  {label} [{unit}] (estimate - file truth): {parts}")
+    return 0
+
+
+def _cmd_montecarlo(args: argparse.Namespace) -> int:
+    import time
+
+    from radar_odom.montecarlo import run_case, write_outputs
+
+    t0 = time.perf_counter()
+    result = run_case(
+        args.case,
+        trials=args.trials,
+        seed=args.seed,
+        methods=args.methods,
+        workers=args.workers,
+        points=args.points,
+        progress=not args.quiet,
+        n_targets=args.targets,
+    )
+    paths = write_outputs(result, args.out)
+    elapsed = time.perf_counter() - t0
+    table = next(p for p in paths if p.name == "table.md")
+    print(table.read_text().rstrip())
+    print()
+    for path in paths:
+        print(f"wrote {path}")
+    print(f"{len(result.rows)} method runs on {len(result.rows) // len(result.methods)} trials in {elapsed:.1f} s")
     return 0
 
 
@@ -91,6 +191,51 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", type=_output_file, required=True, help="frame file to write (.h5)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(handler=_cmd_simulate)
+
+    est = sub.add_parser(
+        "estimate",
+        help="estimate the ego-motion of one frame file",
+        description="Load a format-v1 frame file, estimate the radar's velocity and angular velocity "
+        "and print them (with the error against the file's truth when it has one).",
+    )
+    est.add_argument("file", metavar="FILE.h5", help="frame file (format v1)")
+    est.add_argument("--method", default="yuan", help="registered estimator name (default yuan)")
+    est.add_argument(
+        "--json",
+        action="store_true",
+        help="print exactly one JSON object: velocity_mps, angular_velocity_radps, covariance, valid, "
+        "n_detections and, when the file has truth, error",
+    )
+    est.set_defaults(handler=_cmd_estimate)
+
+    mc = sub.add_parser(
+        "montecarlo",
+        help="run one of the paper's Monte Carlo cases A-E and write results, a table and figures",
+        description="Monte Carlo case A (50 static targets, Table II), B (moving share 10-60 %, Table III), "
+        "C (array 4x4-16x16, Fig. 6), D (10-1000 targets, Fig. 7, plus the 10 000-target 'extreme' point) "
+        "or E (SNR -5 to 20 dB). Writes results.json, trials.json, table.md and PNG figures into --out "
+        "and prints the table.",
+    )
+    mc.add_argument("case", type=_case_name, metavar="CASE", help="A, B, C, D or E")
+    mc.add_argument("--trials", type=_positive_int, default=100, help="trials per point (default 100)")
+    mc.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
+    mc.add_argument("--out", type=_output_folder, required=True, help="output folder (created; its parent must exist)")
+    mc.add_argument(
+        "--methods", type=_name_list, default=["yuan"], help="comma-separated estimator names (default yuan)"
+    )
+    mc.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
+    mc.add_argument(
+        "--points",
+        type=_name_list,
+        default=None,
+        help="comma-separated point labels to run, e.g. 10%%,60%% (B), 4x4 (C), 50,extreme (D), "
+        "--points=-5dB,0dB (E; use '=' for labels starting with '-'); default all",
+    )
+    mc.add_argument(
+        "--targets", type=_positive_int, default=None, help="replace every point's number of targets (not case D)"
+    )
+    mc.add_argument("--quiet", action="store_true", help="no progress bar")
+    mc.set_defaults(handler=_cmd_montecarlo)
     return parser
 
 

@@ -21,6 +21,11 @@ from radar_odom.radar import RadarConfig
 
 __all__ = [
     "range_doppler_spectra",
+    "range_profiles",
+    "reference_spectrum",
+    "cells_at",
+    "interpolate_peaks",
+    "effective_carrier_hz",
     "signed_doppler_bins",
     "doppler_bin_to_velocity",
     "range_bin_to_range",
@@ -30,12 +35,14 @@ WindowName = Literal["none", "hann", "hamming", "blackman"]
 
 
 def _window(name: WindowName, n: int) -> NDArray[np.float64] | None:
+    """Periodic (DFT-even) window of length n, None for no window."""
     if name == "none":
         return None
-    funcs = {"hann": np.hanning, "hamming": np.hamming, "blackman": np.blackman}
-    if name not in funcs:
+    if name not in ("hann", "hamming", "blackman"):
         raise ConfigError(f"window must be one of none, hann, hamming, blackman, got {name!r}")
-    return funcs[name](n)
+    import scipy.signal
+
+    return scipy.signal.get_window(name, n, fftbins=True)
 
 
 def range_doppler_spectra(
@@ -110,3 +117,170 @@ def doppler_bin_to_velocity(bins: ArrayLike, radar: RadarConfig, length: int) ->
 def range_bin_to_range(bins: ArrayLike, radar: RadarConfig) -> NDArray[np.float64]:
     """Range [m] of (fractional) range bins."""
     return np.asarray(bins, dtype=np.float64) * radar.range_resolution_m
+
+
+def range_profiles(
+    cube: ArrayLike, radar: RadarConfig, start: int = 0, length: int | None = None, window: WindowName = "none"
+) -> NDArray[np.complex64]:
+    """Fast-time transform of one chirp group for every channel.
+
+    The first half of :func:`range_doppler_spectra`: with it, the spectra at a few cells
+    cost a slow-time DFT each (:func:`cells_at`) instead of a 2-D FFT per channel.
+
+    Returns
+    -------
+    (n_virtual, length, n_samples) complex64 array
+        ``sum_b z[p, l, b] exp(+j 2 pi m b / N_b)`` for range bin m (beat sign -1;
+        conjugate-convention data is conjugated first).
+    """
+    import scipy.fft
+
+    data = np.asarray(cube)
+    if data.ndim != 3:
+        raise ConfigError(f"cube must have shape (n_virtual, n_chirps, n_samples), got {data.shape}")
+    length = data.shape[1] - start if length is None else length
+    if start < 0 or length < 1 or start + length > data.shape[1]:
+        raise ConfigError(
+            f"chirp group start={start}, length={length} does not fit in the {data.shape[1]} chirps of the cube"
+        )
+    group = data[:, start : start + length, :]
+    if radar.beat_sign == 1:
+        group = np.conj(group)
+    group = group.astype(np.complex64, copy=False)
+    w = _window(window, data.shape[2])
+    if w is not None:
+        group = group * w.astype(np.float32)
+    return scipy.fft.ifft(group, axis=2, norm="forward")
+
+
+def reference_spectrum(
+    profiles: NDArray[np.complexfloating], channel: int = 0, window: WindowName = "none"
+) -> NDArray[np.complex64]:
+    """(n_samples, length) range-Doppler spectrum of one channel from its range profiles."""
+    import scipy.fft
+
+    data = profiles[channel]
+    w = _window(window, data.shape[0])
+    if w is not None:
+        data = data * w[:, None].astype(np.float32)
+    return scipy.fft.ifft(data, axis=0, norm="forward").T
+
+
+def cells_at(
+    profiles: NDArray[np.complexfloating],
+    range_bins: ArrayLike,
+    doppler_bins: ArrayLike,
+    window: WindowName = "none",
+) -> NDArray[np.complex64]:
+    """Range-Doppler values of every channel at given cells (k, n_virtual).
+
+    Parameters
+    ----------
+    profiles : (n_virtual, length, n_samples) complex array
+        From :func:`range_profiles`.
+    range_bins : (k,) int array
+        Range bins, wrapped modulo n_samples.
+    doppler_bins : (k,) float array
+        Doppler bins (integer or fractional), on the group's local chirp index.
+    window : str
+        Slow-time window (the fast-time one is applied in :func:`range_profiles`).
+
+    Returns
+    -------
+    (k, n_virtual) complex64 array
+        ``sum_l w_l profiles[p, l, m_k] exp(+j 2 pi n_k l / length)`` (Eq. 13 at the cell).
+    """
+    n_v, length, n_b = profiles.shape
+    m = np.asarray(range_bins, dtype=np.int64) % n_b
+    n = np.asarray(doppler_bins, dtype=np.float64)
+    steer = np.exp(2j * np.pi * np.outer(n, np.arange(length)) / length)  # (k, l)
+    w = _window(window, length)
+    if w is not None:
+        steer = steer * w
+    steer = steer.astype(np.complex64)
+    gathered = profiles[:, :, m]  # (n_v, l, k)
+    return np.einsum("plk,kl->kp", gathered, steer, optimize=True)
+
+
+def interpolate_peaks(
+    profiles: NDArray[np.complexfloating],
+    range_bins: ArrayLike,
+    doppler_bins: ArrayLike,
+    window: WindowName = "none",
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.complex64]]:
+    """Sub-bin peak positions of detected cells from their neighbours, over all channels.
+
+    For each axis the estimate is a three-bin estimator combined coherently over the
+    channels, clipped to [-0.5, 0.5]. Rectangular window (none): Jacobsen's estimator with
+    Candan's (2011) bias correction,
+    ``delta = tan(pi/N)/(pi/N) Re(sum_p conj(X0)(X-1 - X+1)) / Re(sum_p conj(X0)(2 X0 - X-1 - X+1))``.
+    Hann: ``delta = 2 Re(sum_p conj(X0)(X-1 - X+1)) / Re(sum_p conj(X0)(2 X0 - X-1 - X+1))``
+    (exact for a periodic Hann window and one tone). Other windows: a parabola through the
+    log magnitudes.
+
+    Returns
+    -------
+    range_bins, doppler_bins : (k,) float arrays
+        Interpolated (fractional) bins; Doppler on the unshifted index, so it may be
+        outside [0, length) by half a bin.
+    centre : (k, n_virtual) complex64 array
+        The cells' own values.
+    """
+    n_v, length, n_b = profiles.shape
+    m = np.asarray(range_bins, dtype=np.int64)
+    n = np.asarray(doppler_bins, dtype=np.float64)
+    k = m.size
+    ms = np.concatenate([m, m - 1, m + 1, m, m])
+    ns = np.concatenate([n, n, n, n - 1, n + 1])
+    values = cells_at(profiles, ms, ns, window).reshape(5, k, n_v)
+    x0, r_minus, r_plus, d_minus, d_plus = values
+
+    def offset(minus: NDArray, plus: NDArray, size: int) -> NDArray[np.float64]:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if window == "none":
+                num = np.real(np.sum(np.conj(x0) * (minus - plus), axis=1))
+                den = np.real(np.sum(np.conj(x0) * (2 * x0 - minus - plus), axis=1))
+                delta = np.where(den != 0, num / den, 0.0) * (np.tan(np.pi / size) / (np.pi / size))
+            elif window == "hann":
+                num = 2 * np.real(np.sum(np.conj(x0) * (minus - plus), axis=1))
+                den = np.real(np.sum(np.conj(x0) * (2 * x0 - minus - plus), axis=1))
+                delta = np.where(den != 0, num / den, 0.0)
+            else:
+                lm, l0, lp = (np.log(np.sum(np.abs(v) ** 2, axis=1) + 1e-300) for v in (minus, x0, plus))
+                den = lm - 2 * l0 + lp
+                delta = np.where(den != 0, 0.5 * (lm - lp) / den, 0.0)
+        return np.clip(np.nan_to_num(delta), -0.5, 0.5)
+
+    return m + offset(r_minus, r_plus, n_b), n + offset(d_minus, d_plus, length), x0
+
+
+def effective_carrier_hz(radar: RadarConfig, range_m: ArrayLike, window: WindowName = "none") -> NDArray[np.float64]:
+    """Frequency whose wavelength scales the across-element and slow-time phases of a cell.
+
+    The dechirped phase of a path with delay tau is ``-2 pi (f_start tau - mu tau^2 / 2)``
+    plus the fast-time tone (Eq. 11 with the residual video phase). At a fixed range bin,
+    the phase responds to a change of tau at the rate ``2 pi (f_start + mu t_c - mu tau)``:
+    ``t_c`` is the centre of the fast-time window, ``(N - 1) / (2 fs)`` without a window and
+    ``N / (2 fs)`` for a periodic window; ``mu tau`` is the residual video phase's share,
+    8.3 MHz at 20 m for Table I, which scales the measured sines of angles and radial
+    velocities by ``1 - 1.1e-4`` if ignored.
+
+    Parameters
+    ----------
+    radar : RadarConfig
+    range_m : array
+        Ranges of the cells [m].
+    window : str
+        The fast-time window used.
+
+    Returns
+    -------
+    array
+        Effective carrier [Hz], same shape as ``range_m``.
+    """
+    from radar_odom.radar import SPEED_OF_LIGHT_MPS
+
+    n = radar.n_samples
+    centre = (n - 1) / 2 if window == "none" else n / 2
+    tau = 2 * np.asarray(range_m, dtype=np.float64) / SPEED_OF_LIGHT_MPS
+    return radar.start_frequency_hz + radar.slope_hz_per_s * (centre / radar.sample_rate_hz - tau)

@@ -1,0 +1,167 @@
+"""Ego-motion results, the estimator interface and the registry of estimators by name."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol, TypeVar, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from radar_odom.errors import ConfigError, DataFormatError
+from radar_odom.frame import Frame
+
+__all__ = ["EgoMotion", "Estimator", "ESTIMATORS", "register_estimator", "make_estimator", "estimate"]
+
+AXES = ("vx", "vy", "vz", "wx", "wy", "wz")
+"""Names of the six components, in the order of :attr:`EgoMotion.twist` and the covariance."""
+
+
+@dataclass(frozen=True, eq=False)
+class EgoMotion:
+    """The radar's motion over one update, in its own frame, with its uncertainty.
+
+    An estimate that could not be made (too few detections, bad samples) has
+    ``valid = False``, NaN velocities and an infinite covariance diagonal: it claims nothing.
+    """
+
+    time_s: float
+    """Time the estimate refers to [s] (the midpoint between the two chirp groups' centres)."""
+    velocity_mps: NDArray[np.float64]
+    """(3,) velocity (vx, vy, vz) [m/s]."""
+    angular_velocity_radps: NDArray[np.float64]
+    """(3,) angular velocity about x, y, z (pitch, roll, yaw rate in the paper's naming) [rad/s]."""
+    covariance: NDArray[np.float64]
+    """(6, 6) covariance of (vx, vy, vz, wx, wy, wz) [SI units squared]."""
+    n_detections: int
+    """Number of range-Doppler cells used."""
+    valid: bool
+    """False when the frame could not be estimated."""
+    method: str = ""
+    """Registered name of the estimator that made it."""
+    diagnostics: Mapping[str, Any] = field(default_factory=dict)
+    """Free-form details (inlier counts, residual scales, reason of invalidity)."""
+
+    def __post_init__(self) -> None:
+        v = np.array(self.velocity_mps, dtype=np.float64)
+        w = np.array(self.angular_velocity_radps, dtype=np.float64)
+        cov = np.array(self.covariance, dtype=np.float64)
+        if v.shape != (3,) or w.shape != (3,) or cov.shape != (6, 6):
+            raise ConfigError(
+                f"EgoMotion needs velocity (3,), angular velocity (3,), covariance (6, 6); got {v.shape}, {w.shape}, {cov.shape}"
+            )
+        for arr in (v, w, cov):
+            arr.setflags(write=False)
+        object.__setattr__(self, "velocity_mps", v)
+        object.__setattr__(self, "angular_velocity_radps", w)
+        object.__setattr__(self, "covariance", cov)
+        object.__setattr__(self, "time_s", float(self.time_s))
+        object.__setattr__(self, "n_detections", int(self.n_detections))
+        object.__setattr__(self, "valid", bool(self.valid))
+
+    @property
+    def twist(self) -> NDArray[np.float64]:
+        """(6,) (vx, vy, vz, wx, wy, wz)."""
+        return np.concatenate([self.velocity_mps, self.angular_velocity_radps])
+
+    @property
+    def std(self) -> NDArray[np.float64]:
+        """(6,) standard deviations from the covariance diagonal."""
+        return np.sqrt(np.diag(self.covariance))
+
+    @classmethod
+    def invalid(cls, time_s: float, n_detections: int, reason: str, method: str = "") -> "EgoMotion":
+        """A result that claims nothing: NaN estimates, infinite variances."""
+        return cls(
+            time_s,
+            np.full(3, np.nan),
+            np.full(3, np.nan),
+            np.diag(np.full(6, np.inf)),
+            n_detections,
+            False,
+            method,
+            {"reason": reason},
+        )
+
+    def to_json(self, truth_velocity: ArrayLike | None = None, truth_angular: ArrayLike | None = None) -> dict[str, Any]:
+        """JSON-ready dict; non-finite numbers become None. With truth, adds ``error`` (estimate - truth)."""
+
+        def clean(a: NDArray[np.float64]) -> Any:
+            return [clean(x) for x in a] if np.ndim(a) else (float(a) if np.isfinite(a) else None)
+
+        out: dict[str, Any] = {
+            "time_s": self.time_s,
+            "method": self.method,
+            "velocity_mps": clean(self.velocity_mps),
+            "angular_velocity_radps": clean(self.angular_velocity_radps),
+            "covariance": clean(self.covariance),
+            "valid": self.valid,
+            "n_detections": self.n_detections,
+        }
+        if truth_velocity is not None and truth_angular is not None:
+            out["error"] = {
+                "velocity_mps": clean(self.velocity_mps - np.asarray(truth_velocity, dtype=float)),
+                "angular_velocity_radps": clean(self.angular_velocity_radps - np.asarray(truth_angular, dtype=float)),
+            }
+        return out
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """A per-frame ego-motion estimator."""
+
+    name: ClassVar[str]
+
+    def process_frame(self, frame: Frame) -> EgoMotion:
+        """Estimate the radar's motion over one frame."""
+        ...
+
+
+ESTIMATORS: dict[str, type] = {}
+"""Registered estimators by name."""
+
+E = TypeVar("E", bound=type)
+
+
+def register_estimator(name: str) -> Callable[[E], E]:
+    """Class decorator: register an estimator class under ``name``."""
+
+    def deco(cls: E) -> E:
+        if name in ESTIMATORS and ESTIMATORS[name] is not cls:
+            raise ConfigError(f"an estimator named {name!r} is already registered")
+        cls.name = name  # type: ignore[attr-defined]
+        ESTIMATORS[name] = cls
+        return cls
+
+    return deco
+
+
+def _load_builtin() -> None:
+    """Import the modules that register the built-in estimators."""
+    import radar_odom.egomotion.yuan  # noqa: F401
+
+
+def make_estimator(name: str, **options: Any) -> Estimator:
+    """An estimator instance by registered name, with its config options as keywords."""
+    _load_builtin()
+    if name not in ESTIMATORS:
+        raise ConfigError(f"unknown estimator {name!r}; registered: {', '.join(sorted(ESTIMATORS))}")
+    return ESTIMATORS[name](**options)
+
+
+def estimate(frame: Frame, method: str = "yuan", **options: Any) -> EgoMotion:
+    """One call from a frame to an ego-motion estimate.
+
+    Parameters
+    ----------
+    frame : Frame
+        Raw cube with its radar and array (e.g. from :func:`radar_odom.io.load_frame`).
+    method : str
+        Registered estimator name (``yuan`` by default).
+    **options
+        The estimator's configuration fields.
+    """
+    if not isinstance(frame, Frame):
+        raise DataFormatError(f"estimate: expected a Frame, got {type(frame).__name__}")
+    return make_estimator(method, **options).process_frame(frame)

@@ -1,0 +1,416 @@
+"""The proposed estimator: 3-D ego-motion from one raw frame (Yuan et al. 2023, Algorithm 2).
+
+``YuanEstimator.process_frame`` follows the paper's steps; the corrections that decide
+mm/s accuracy (METHOD.md section 6) are named steps with a switch each in
+:class:`YuanConfig`, so their effect can be measured.
+
+References
+----------
+.. [1] S. Yuan, S. Zhu, F. Fioranelli, A. G. Yarovoy, "3-D Ego-Motion Estimation Using
+   Multi-Channel FMCW Radar", IEEE Trans. Radar Systems, vol. 1, pp. 368-381, 2023.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from radar_odom.array import ArrayGeometry
+from radar_odom.dsp.angles import AngleConfig, estimate_angles
+from radar_odom.dsp.cfar import CfarConfig, ca_cfar_2d, suppress_sidelobes
+from radar_odom.dsp.range_doppler import effective_carrier_hz, interpolate_peaks, range_profiles, reference_spectrum
+from radar_odom.egomotion.base import EgoMotion, register_estimator
+from radar_odom.egomotion.robust import RobustFit, plain_linear_fit, robust_linear_fit
+from radar_odom.egomotion.rotation import direction_rate_system, kabsch, skew
+from radar_odom.egomotion.translation import (
+    combined_phase_difference,
+    effective_directions,
+    pattern_search_velocity,
+    resolve_ambiguity,
+    rotation_phase_term_mps,
+)
+from radar_odom.errors import ConfigError, EstimationError
+from radar_odom.frame import Frame
+from radar_odom.motion import rotation_to_euler
+from radar_odom.radar import SPEED_OF_LIGHT_MPS
+
+__all__ = ["YuanConfig", "YuanEstimator", "CellMeasurements"]
+
+_DEAD_CHANNEL_POWER = 1e-6
+"""A channel whose mean power is below this share of the median channel's is dead."""
+
+
+@dataclass(frozen=True)
+class YuanConfig:
+    """Settings of the proposed estimator."""
+
+    group_length: int = 64
+    """Chirps per group, N_l."""
+    first_group: int = 0
+    """First chirp of the first group, u0."""
+    separation: int | None = None
+    """u1 - u0 in chirps; None: as far apart as the frame allows (n_chirps - N_l - u0)."""
+    solver: Literal["fast", "pattern-search"] = "fast"
+    """``fast``: grid + Newton angles, least-squares translation. ``pattern-search``: the
+    paper's generalized pattern search for both angles (Eq. 24) and translation (Eq. 27)."""
+    rotation: Literal["direction-rates", "kabsch"] = "direction-rates"
+    """``kabsch``: the paper's Kabsch on the two groups' point clouds (Eq. 28-30).
+    ``direction-rates``: a robust fit of omega from each cell's direction change,
+    ``du/dt = -P v / R - omega x u``, given the translation (METHOD.md section 6)."""
+    ambiguity: Literal["fit", "cell"] = "fit"
+    """Integer cycles of the phase difference from each cell's own Doppler bin (``cell``, the
+    paper) or from a robust Doppler velocity fit over all cells, then the fine fit (``fit``)."""
+    window: Literal["none", "hann"] = "hann"
+    """Window of the range-Doppler spectra. The paper uses none; a Hann window lowers the
+    sidelobes through which other scatterers leak into a cell and tilt its direction."""
+    cfar: CfarConfig = field(default_factory=CfarConfig)
+    """Detection on the reference channel's range-Doppler power at u0."""
+    sidelobe_margin_db: float | None = 3.0
+    """Drop detections that can be range or Doppler sidelobes of stronger ones (see
+    :func:`~radar_odom.dsp.cfar.suppress_sidelobes`); None keeps every CFAR detection."""
+    dynamic_range_db: float = 100.0
+    """Detections more than this below the strongest are ignored (numerical leakage)."""
+    angle_cost: Literal["eq24", "free-phase"] = "free-phase"
+    """Angle cost: the paper's Eq. 24 (phase pinned to element 0) or with a free common phase,
+    which removes the near-field tilt of the pinned fit (see :class:`~radar_odom.dsp.angles.AngleConfig`)."""
+    angle_grid_points: int = 64
+    """Grid points per direction-cosine axis for the global angle search."""
+    max_detections: int = 400
+    """At most this many detections, the strongest."""
+    min_detections: int = 6
+    """Fewer usable cells make the result invalid."""
+    phase_centre_correction: bool = True
+    """Refer directions, ranges and the rotation term to the array's phase centre."""
+    carrier_correction: bool = True
+    """Scale each cell's angles and radial velocity by its effective carrier, which the
+    residual video phase lowers by ``mu tau`` (8.3 MHz at 20 m)."""
+    time_alignment: bool = True
+    """Use the mean of the two groups' directions (the phase measures the midpoint)."""
+    robust: bool = True
+    """Robust fits (RANSAC / least median of squares, then least squares on inliers);
+    False: plain least squares over all cells."""
+    coarse_threshold_mps: float = 0.3
+    """RANSAC inlier threshold of the Doppler-bin velocity fit [m/s]."""
+    fine_threshold_mps: float = 0.03
+    """RANSAC inlier threshold of the phase-difference velocity fit [m/s]."""
+    seed: int = 0
+    """Seed of the random minimal sets (results are reproducible)."""
+
+    def __post_init__(self) -> None:
+        for name in ("group_length", "min_detections", "max_detections", "angle_grid_points"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ConfigError(f"YuanConfig.{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.first_group, int) or self.first_group < 0:
+            raise ConfigError(f"YuanConfig.first_group must be a non-negative integer, got {self.first_group!r}")
+        if self.separation is not None and (not isinstance(self.separation, int) or self.separation < 1):
+            raise ConfigError(f"YuanConfig.separation must be a positive integer or None, got {self.separation!r}")
+        if self.min_detections < 4:
+            raise ConfigError(f"YuanConfig.min_detections must be at least 4, got {self.min_detections}")
+        for name, choices in (
+            ("solver", ("fast", "pattern-search")),
+            ("rotation", ("direction-rates", "kabsch")),
+            ("ambiguity", ("fit", "cell")),
+            ("window", ("none", "hann")),
+            ("angle_cost", ("eq24", "free-phase")),
+        ):
+            if getattr(self, name) not in choices:
+                raise ConfigError(f"YuanConfig.{name} must be one of {', '.join(choices)}, got {getattr(self, name)!r}")
+
+    def groups(self, n_chirps: int) -> tuple[int, int]:
+        """(u0, u1) for a frame of ``n_chirps`` chirps; raises if they do not fit."""
+        u0 = self.first_group
+        sep = n_chirps - self.group_length - u0 if self.separation is None else self.separation
+        u1 = u0 + sep
+        if sep < 1 or u1 + self.group_length > n_chirps:
+            raise ConfigError(
+                f"YuanConfig: groups of {self.group_length} chirps at u0={u0} and u1={u1} do not fit in "
+                f"{n_chirps} chirps"
+            )
+        return u0, u1
+
+
+@dataclass(frozen=True, eq=False)
+class CellMeasurements:
+    """What the estimator measured in each detected cell (exposed for inspection and plots)."""
+
+    range_bins: NDArray[np.int64]
+    """(k,) detected range bin."""
+    doppler_bins: NDArray[np.int64]
+    """(k,) detected (unshifted) Doppler bin."""
+    ranges_m: NDArray[np.float64]
+    """(k,) interpolated range at the midpoint, from the phase centre [m]."""
+    directions0: NDArray[np.float64]
+    """(k, 3) direction at group u0."""
+    directions1: NDArray[np.float64]
+    """(k, 3) direction at group u1."""
+    coarse_mps: NDArray[np.float64]
+    """(k,) u . v from the interpolated Doppler bin [m/s]."""
+    fine_mps: NDArray[np.float64]
+    """(k,) u . v from the phase difference, ambiguity resolved [m/s]."""
+    velocity_inliers: NDArray[np.bool_]
+    """(k,) cells in the final velocity fit."""
+    rotation_inliers: NDArray[np.bool_]
+    """(k,) cells in the final rotation fit."""
+
+
+@register_estimator("yuan")
+class YuanEstimator:
+    """3-D ego-motion from the phase differences of two chirp groups of one frame.
+
+    Parameters
+    ----------
+    config : YuanConfig, optional
+    **options
+        Fields of :class:`YuanConfig`, as an alternative to ``config``.
+    """
+
+    def __init__(self, config: YuanConfig | None = None, **options: Any) -> None:
+        if config is not None and options:
+            raise ConfigError("YuanEstimator: give either config or keyword options, not both")
+        try:
+            self.config = config or YuanConfig(**options)
+        except TypeError as exc:
+            raise ConfigError(f"YuanEstimator: {exc}") from None
+        self.last_cells: CellMeasurements | None = None
+
+    def process_frame(self, frame: Frame) -> EgoMotion:
+        """Estimate (v, omega) over one frame; invalid (not an exception) when it cannot."""
+        cfg = self.config
+        radar = frame.radar
+        u0, u1 = cfg.groups(radar.n_chirps)
+        sep = u1 - u0
+        dt = radar.pri_s * sep
+        t_mid = frame.start_time_s + radar.pri_s * (u0 + u1 + cfg.group_length - 1) / 2
+        self.last_cells = None
+
+        # 0. Input checks: non-finite samples and dead channels.
+        cube = frame.cube
+        if not np.all(np.isfinite(cube)):
+            return EgoMotion.invalid(t_mid, 0, "non-finite samples in the cube", self.name)
+        cube, array = _drop_dead_channels(cube, frame.array)
+        if array is None:
+            return EgoMotion.invalid(t_mid, 0, "fewer than 3 live channels", self.name)
+
+        # 1-2. Range-Doppler spectra of the two groups (Eq. 13), fast time for every channel.
+        prof0 = range_profiles(cube, radar, u0, cfg.group_length, cfg.window)
+        prof1 = range_profiles(cube, radar, u1, cfg.group_length, cfg.window)
+
+        # 3. CA-CFAR on the reference channel's power at u0; one synthetic target per cell.
+        power = np.abs(reference_spectrum(prof0, 0, cfg.window)) ** 2
+        power[: 1 if cfg.window == "none" else 2, :] = 0.0  # DC leakage, not a scatterer
+        det = ca_cfar_2d(power, cfg.cfar)
+        if len(det):  # cells far below the strongest are leakage of the spectra, not scatterers
+            det = det.subset(det.power >= det.power[0] * 10 ** (-cfg.dynamic_range_db / 10))
+        if cfg.sidelobe_margin_db is not None and cfg.window == "none":  # drop copies of strong cells
+            det = suppress_sidelobes(det, cfg.group_length, cfg.sidelobe_margin_db)
+        m, n = det.range_bins[: cfg.max_detections], det.doppler_bins[: cfg.max_detections]
+        if m.size < cfg.min_detections:
+            return EgoMotion.invalid(t_mid, int(m.size), f"{m.size} detections, fewer than {cfg.min_detections}", self.name)
+
+        # Sub-bin range and Doppler of each cell in both groups, and the cells' channel values.
+        rb0, db0, z0 = interpolate_peaks(prof0, m, n, cfg.window)
+        rb1, db1, z1 = interpolate_peaks(prof1, m, n, cfg.window)
+        length = cfg.group_length
+        signed_db = (db0 + db1) / 2
+        signed_db = np.where(signed_db >= length / 2, signed_db - length, signed_db)
+        coarse = -signed_db * radar.velocity_resolution_mps(length)  # u . v = -dR/dt
+        if array.is_tdm:  # each channel's slot adds the Doppler phase of its time offset
+            comp = np.exp(-4j * np.pi / radar.wavelength_m * np.outer(coarse, array.channel_time_offsets_s))
+            z0, z1 = z0 * comp, z1 * comp
+
+        # 4. Angles per cell at u0 and u1 (Eq. 22-24).
+        angle_cfg = AngleConfig(
+            solver="pattern-search" if cfg.solver == "pattern-search" else "newton",
+            grid_points=cfg.angle_grid_points,
+            cost=cfg.angle_cost,
+        )
+        dirs0 = estimate_angles(z0, array, radar.wavelength_m, angle_cfg).directions
+        dirs1 = estimate_angles(z1, array, radar.wavelength_m, angle_cfg).directions
+        ok = np.all(np.isfinite(dirs0), axis=1) & np.all(np.isfinite(dirs1), axis=1) & (rb0 > 0.5)
+        if np.count_nonzero(ok) < cfg.min_detections:
+            return EgoMotion.invalid(t_mid, int(np.count_nonzero(ok)), "too few cells with valid angles", self.name)
+        m, n, rb0, rb1, z0, z1, coarse = m[ok], n[ok], rb0[ok], rb1[ok], z0[ok], z1[ok], coarse[ok]
+        dirs0, dirs1 = dirs0[ok], dirs1[ok]
+        ranges = (rb0 + rb1) / 2 * radar.range_resolution_m
+        # Each cell's phases scale with its effective carrier (residual video phase included).
+        carrier = effective_carrier_hz(radar, ranges, cfg.window) if cfg.carrier_correction else np.full(
+            ranges.shape, radar.carrier_hz
+        )
+        wavelengths = SPEED_OF_LIGHT_MPS / carrier
+        dirs0 = _rescale_directions(dirs0, radar.carrier_hz / carrier, array)
+        dirs1 = _rescale_directions(dirs1, radar.carrier_hz / carrier, array)
+
+        # Geometry of each cell at the midpoint, referred to the phase centre.
+        centre = array.element_positions_m.mean(axis=0) if cfg.phase_centre_correction else np.zeros(3)
+        u = dirs0 + dirs1 if cfg.time_alignment else dirs0.copy()
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        u_eff = effective_directions(u, ranges, centre)
+        rng = np.random.default_rng(cfg.seed)
+
+        try:
+            # 6a. Coarse velocity from the Doppler bins: fixes the integer cycles.
+            coarse_fit = self._fit(u_eff[:, None, :], coarse[:, None], rng, 3, 1.0, cfg.coarse_threshold_mps)
+            # 6b. Phase differences (Eq. 25), ambiguity resolved, fine velocity (Eq. 26-27).
+            phase = combined_phase_difference(z0, z1)
+            reference = u_eff @ coarse_fit.x if cfg.ambiguity == "fit" else coarse
+            fine = resolve_ambiguity(phase, reference, radar, sep, wavelengths)
+            omega = np.zeros(3)
+            for _ in range(2):  # translation and rotation, each corrected with the other
+                measured = fine - rotation_phase_term_mps(u, omega, centre)
+                vfit = self._fit(u_eff[:, None, :], measured[:, None], rng, 3, 1.0, cfg.fine_threshold_mps)
+                if cfg.ambiguity == "fit":  # re-resolve the cycles with the fine fit
+                    fine = resolve_ambiguity(
+                        phase, u_eff @ vfit.x + rotation_phase_term_mps(u, omega, centre), radar, sep, wavelengths
+                    )
+                    measured = fine - rotation_phase_term_mps(u, omega, centre)
+                    vfit = self._fit(u_eff[:, None, :], measured[:, None], rng, 3, 1.0, cfg.fine_threshold_mps)
+                velocity = vfit.x
+                if cfg.solver == "pattern-search":
+                    ratios = z1 / z0
+                    ratios /= np.abs(ratios) + 1e-30
+                    velocity, _ = pattern_search_velocity(
+                        ratios, u_eff, radar, sep, coarse_fit.x, rotation_phase_term_mps(u, omega, centre), wavelengths
+                    )
+                # 5. Rotation.
+                omega, omega_cov, omega_v, rot_inliers = self._rotation(
+                    dirs0, dirs1, rb0 * radar.range_resolution_m, rb1 * radar.range_resolution_m,
+                    u, centre, velocity, omega, dt, rng, vfit.inliers,
+                )
+        except EstimationError as exc:
+            return EgoMotion.invalid(t_mid, int(m.size), str(exc), self.name)
+
+        # 7. Covariance: translation from its residuals; rotation from its own residuals plus
+        # what the velocity's uncertainty propagates into it.
+        cov = np.zeros((6, 6))
+        cov[:3, :3] = vfit.covariance
+        cov[3:, 3:] = omega_cov + omega_v @ vfit.covariance @ omega_v.T
+        cov[3:, :3] = omega_v @ vfit.covariance
+        cov[:3, 3:] = cov[3:, :3].T
+        self.last_cells = CellMeasurements(
+            m, n, ranges, dirs0, dirs1, coarse, fine, vfit.inliers, rot_inliers
+        )
+        diagnostics = {
+            "velocity_inliers": int(np.count_nonzero(vfit.inliers)),
+            "rotation_inliers": int(np.count_nonzero(rot_inliers)),
+            "velocity_sigma_mps": vfit.sigma,
+            "groups": (u0, u1),
+        }
+        return EgoMotion(t_mid, velocity, omega, cov, int(m.size), True, self.name, diagnostics)
+
+    def iter_updates(self, frame: Frame, stride: int, separation: int) -> Iterator[EgoMotion]:
+        """Chirp-rate updates: estimates from sliding pairs of groups within a frame (Fig. 2).
+
+        Pairs (u, u + separation) for u = 0, stride, 2 stride, ... while the second group
+        fits; each estimate refers to its own midpoint time.
+        """
+        if stride < 1 or separation < 1:
+            raise ConfigError(f"iter_updates: stride and separation must be positive, got {stride}, {separation}")
+        last = frame.radar.n_chirps - self.config.group_length - separation
+        if last < 0:
+            raise ConfigError(
+                f"iter_updates: groups of {self.config.group_length} chirps {separation} apart do not fit in "
+                f"{frame.radar.n_chirps} chirps"
+            )
+        for u0 in range(0, last + 1, stride):
+            yield YuanEstimator(replace(self.config, first_group=u0, separation=separation)).process_frame(frame)
+
+    # -- steps --------------------------------------------------------------------------
+
+    def _fit(
+        self,
+        a: NDArray[np.float64],
+        y: NDArray[np.float64],
+        rng: np.random.Generator,
+        min_cells: int,
+        dof: float,
+        threshold: float | None,
+    ) -> RobustFit:
+        if a.shape[0] <= min_cells:
+            raise EstimationError(f"{a.shape[0]} cells cannot determine the fit")
+        if self.config.robust:
+            return robust_linear_fit(a, y, rng, min_cells=min_cells, dof_per_cell=dof, threshold=threshold)
+        return plain_linear_fit(a, y, dof_per_cell=dof)
+
+    def _rotation(
+        self,
+        dirs0: NDArray[np.float64],
+        dirs1: NDArray[np.float64],
+        ranges0: NDArray[np.float64],
+        ranges1: NDArray[np.float64],
+        u: NDArray[np.float64],
+        centre: NDArray[np.float64],
+        velocity: NDArray[np.float64],
+        omega: NDArray[np.float64],
+        dt: float,
+        rng: np.random.Generator,
+        static: NDArray[np.bool_],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """omega, its covariance, d omega / d v and the inliers, from the cells deemed static."""
+        idx = np.flatnonzero(static)
+        offset = (u[idx] @ centre) / 2  # measured ranges are from the mean of origin and phase centre
+        ranges_c = (ranges0[idx] + ranges1[idx]) / 2 - offset
+        if self.config.rotation == "kabsch":  # Eq. 28 at u0 and u1
+            p0 = dirs0[idx] * (ranges0[idx] - offset)[:, None]
+            p1 = dirs1[idx] * (ranges1[idx] - offset)[:, None]
+            r_points = kabsch(p0, p1)
+            omega = rotation_to_euler(r_points.T) / dt  # Eq. 29-30
+            q = p0 - p0.mean(axis=0)
+            a = skew(q) * dt
+            resid = (p1 - p1.mean(axis=0)) - q - a @ omega
+            normal = np.einsum("kji,kjl->il", a, a)
+            sigma2 = np.sum(resid**2) / max(2 * idx.size - 3, 1)
+            inliers = np.zeros(u.shape[0], dtype=bool)
+            inliers[idx] = True
+            return omega, sigma2 * np.linalg.inv(normal), np.zeros((3, 3)), inliers
+        # Direction rates: the velocity of the phase centre is v + omega x p_c.
+        v_c = velocity + np.cross(omega, centre)
+        a, y, dy_dv = direction_rate_system(dirs0[idx], dirs1[idx], ranges_c, v_c, dt)
+        fit = self._fit(a, y, rng, 2, 2.0, None)
+        inl = fit.inliers
+        # d omega / d v = (A^T A)^-1 sum_k A_k^T dy_k/dv over the inliers
+        sens = np.linalg.solve(fit.normal_matrix, np.einsum("kji,kjl->il", a[inl], dy_dv[inl]))
+        inliers = np.zeros(u.shape[0], dtype=bool)
+        inliers[idx[inl]] = True
+        return fit.x, fit.covariance, sens, inliers
+
+
+def _drop_dead_channels(
+    cube: NDArray[np.complexfloating], array: ArrayGeometry
+) -> tuple[NDArray[np.complexfloating], ArrayGeometry | None]:
+    """Remove channels with (almost) no power; None when fewer than 3 remain."""
+    power = np.mean(np.abs(cube[:, :: max(1, cube.shape[1] // 16), :]) ** 2, axis=(1, 2))
+    live = power > _DEAD_CHANNEL_POWER * np.median(power)
+    if np.all(live):
+        return cube, array
+    if np.count_nonzero(live) < 3:
+        return cube, None
+    sub = ArrayGeometry(array.tx_positions_m[live], array.rx_positions_m[live], array.channel_time_offsets_s[live])
+    return cube[live], sub
+
+
+def _rescale_directions(
+    directions: NDArray[np.float64], factor: NDArray[np.float64], array: ArrayGeometry
+) -> NDArray[np.float64]:
+    """Directions fitted with the centre wavelength, corrected to each cell's own.
+
+    The phases constrain the components of u along the array's extent, and they scale with
+    the carrier: those components are multiplied by ``factor`` (f_centre / f_cell); the
+    component normal to a planar array follows from |u| = 1, keeping its sign.
+    """
+    pos = array.element_positions_m - array.element_positions_m.mean(axis=0)
+    _, sv, vt = np.linalg.svd(pos, full_matrices=False) if pos.shape[0] >= 3 else (None, np.zeros(3), np.eye(3))
+    span = vt[sv > 1e-6 * max(sv.max(), 1e-12)] if sv.size else np.zeros((0, 3))
+    inplane = (directions @ span.T) @ span
+    normal = directions - inplane
+    inplane = inplane * factor[:, None]
+    norm_normal = np.linalg.norm(normal, axis=1, keepdims=True)
+    want = np.sqrt(np.clip(1 - np.sum(inplane**2, axis=1, keepdims=True), 0.0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        normal = np.where(norm_normal > 0, normal * want / norm_normal, normal)
+    out = inplane + normal
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
