@@ -17,6 +17,8 @@ References
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -275,6 +277,32 @@ def _box_sum(data: NDArray[np.float64], half: tuple[int, int], modes: tuple[str,
     return out
 
 
+@functools.lru_cache(maxsize=32)
+def _training_counts(shape: tuple[int, int], config: CfarConfig) -> NDArray[np.int64]:
+    """Training cells of every cell of a map of this shape (read-only, cached)."""
+    modes = _modes(config)
+    ones = np.ones(shape)
+    counts = np.rint(
+        _box_sum(ones, config.window_half_widths, modes) - _box_sum(ones, config.guard_cells, modes)
+    ).astype(np.int64)
+    counts.setflags(write=False)
+    return counts
+
+
+@functools.lru_cache(maxsize=32)
+def _threshold_map(shape: tuple[int, int], config: CfarConfig, n_integrated: int) -> NDArray[np.float64]:
+    """Threshold factor alpha(N) of every cell (inf where N = 0), read-only, cached."""
+    counts = _training_counts(shape, config)
+    distinct, inverse = np.unique(counts, return_inverse=True)
+    usable = distinct > 0
+    factors = np.full(distinct.shape, np.inf)
+    if np.any(usable):
+        factors[usable] = cfar_threshold_factor(distinct[usable], config.false_alarm_probability, n_integrated)
+    alpha = factors[inverse.reshape(shape)]
+    alpha.setflags(write=False)
+    return alpha
+
+
 def training_statistics(
     power_map: ArrayLike,
     config: CfarConfig | None = None,
@@ -325,8 +353,7 @@ def training_statistics(
     guard = config.guard_cells
     sums = _box_sum(data, outer, modes) - _box_sum(data, guard, modes)
     np.maximum(sums, 0.0, out=sums)  # rounding of outer minus guard must not go below zero
-    ones = np.ones_like(data)
-    counts = np.rint(_box_sum(ones, outer, modes) - _box_sum(ones, guard, modes)).astype(np.int64)
+    counts = _training_counts(data.shape, config)
     with np.errstate(invalid="ignore", divide="ignore"):
         noise = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
     return noise, counts
@@ -388,14 +415,7 @@ def ca_cfar_2d(
         raise ConfigError(f"n_integrated must be a positive integer, got {n_integrated!r}")
     noise, counts = training_statistics(data, config)
 
-    distinct, inverse = np.unique(counts, return_inverse=True)
-    usable = distinct > 0
-    factors = np.full(distinct.shape, np.inf)
-    if np.any(usable):
-        factors[usable] = cfar_threshold_factor(
-            distinct[usable], config.false_alarm_probability, int(n_integrated)
-        )
-    alpha = factors[inverse.reshape(data.shape)]
+    alpha = _threshold_map(data.shape, config, int(n_integrated))
     with np.errstate(invalid="ignore"):
         detected = (counts > 0) & (data > alpha * noise)
     if config.local_maxima:

@@ -144,13 +144,15 @@ def range_profiles(
             f"chirp group start={start}, length={length} does not fit in the {data.shape[1]} chirps of the cube"
         )
     group = data[:, start : start + length, :]
+    owned = False  # whether `group` is a temporary that the FFT may overwrite
     if radar.beat_sign == 1:
-        group = np.conj(group)
-    group = group.astype(np.complex64, copy=False)
+        group, owned = np.conj(group), True
+    if group.dtype != np.complex64:
+        group, owned = group.astype(np.complex64), True
     w = _window(window, data.shape[2])
     if w is not None:
-        group = group * w.astype(np.float32)
-    return scipy.fft.ifft(group, axis=2, norm="forward")
+        group, owned = group * w.astype(np.float32), True
+    return scipy.fft.ifft(group, axis=2, norm="forward", overwrite_x=owned)
 
 
 def reference_spectrum(
@@ -221,19 +223,32 @@ def interpolate_peaks(
     Returns
     -------
     range_bins, doppler_bins : (k,) float arrays
-        Interpolated (fractional) bins; Doppler on the unshifted index, so it may be
-        outside [0, length) by half a bin.
+        Interpolated (fractional) bins; Doppler on the unshifted index of the input (integer
+        detections), so it may be outside [0, length) by half a bin.
     centre : (k, n_virtual) complex64 array
         The cells' own values.
     """
+    import scipy.fft
+
     n_v, length, n_b = profiles.shape
     m = np.asarray(range_bins, dtype=np.int64)
-    n = np.asarray(doppler_bins, dtype=np.float64)
+    n = np.asarray(doppler_bins, dtype=np.int64) % length
+    # One slow-time FFT over the range bins that the cells and their neighbours need.
+    bins, where = np.unique(np.concatenate([m - 1, m, m + 1]) % n_b, return_inverse=True)
+    gathered = np.ascontiguousarray(np.swapaxes(profiles[:, :, bins], 1, 2))  # (n_v, n_bins, l)
+    w = _window(window, length)
+    if w is not None:
+        gathered *= w.astype(np.float32)
+    spectra = scipy.fft.ifft(gathered, axis=2, norm="forward", overwrite_x=True)  # (n_v, n_bins, l)
     k = m.size
-    ms = np.concatenate([m, m - 1, m + 1, m, m])
-    ns = np.concatenate([n, n, n, n - 1, n + 1])
-    values = cells_at(profiles, ms, ns, window).reshape(5, k, n_v)
-    x0, r_minus, r_plus, d_minus, d_plus = values
+    r_minus, r_centre, r_plus = where[:k], where[k : 2 * k], where[2 * k :]
+
+    def at(rows: NDArray[np.intp], dopplers: NDArray[np.int64]) -> NDArray[np.complex64]:
+        return spectra[:, rows, dopplers % length].T  # (k, n_v)
+
+    x0 = at(r_centre, n)
+    r_minus, r_plus = at(r_minus, n), at(r_plus, n)
+    d_minus, d_plus = at(r_centre, n - 1), at(r_centre, n + 1)
 
     def offset(minus: NDArray, plus: NDArray, size: int) -> NDArray[np.float64]:
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -251,7 +266,9 @@ def interpolate_peaks(
                 delta = np.where(den != 0, 0.5 * (lm - lp) / den, 0.0)
         return np.clip(np.nan_to_num(delta), -0.5, 0.5)
 
-    return m + offset(r_minus, r_plus, n_b), n + offset(d_minus, d_plus, length), x0
+    return m + offset(r_minus, r_plus, n_b), np.asarray(doppler_bins, dtype=np.float64) + offset(
+        d_minus, d_plus, length
+    ), np.ascontiguousarray(x0)
 
 
 def effective_carrier_hz(radar: RadarConfig, range_m: ArrayLike, window: WindowName = "none") -> NDArray[np.float64]:

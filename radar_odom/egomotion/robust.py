@@ -106,7 +106,9 @@ def robust_linear_fit(
     sy = y[sets].reshape(n_h, min_cells * r)
     normal = np.einsum("hnp,hnq->hpq", sa, sa)
     rhs = np.einsum("hnp,hn->hp", sa, sy)
-    cond_ok = np.linalg.cond(normal) < 1e8
+    # Degenerate sets: determinant tiny against the cube of the mean eigenvalue.
+    scale3 = (np.trace(normal, axis1=1, axis2=2) / p) ** p
+    cond_ok = np.abs(np.linalg.det(normal)) > 1e-10 * scale3
     if not np.any(cond_ok):
         raise EstimationError("robust fit: every minimal set is degenerate (cells are collinear)")
     hyp = np.linalg.solve(normal[cond_ok], rhs[cond_ok][..., None])[..., 0]

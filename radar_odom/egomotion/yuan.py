@@ -12,6 +12,7 @@ References
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
@@ -20,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from radar_odom.array import ArrayGeometry
-from radar_odom.dsp.angles import AngleConfig, estimate_angles
+from radar_odom.dsp.angles import AngleConfig, estimate_angles, steering_vectors
 from radar_odom.dsp.cfar import CfarConfig, ca_cfar_2d, suppress_sidelobes
 from radar_odom.dsp.range_doppler import effective_carrier_hz, interpolate_peaks, range_profiles, reference_spectrum
 from radar_odom.egomotion.base import EgoMotion, register_estimator
@@ -36,9 +37,22 @@ from radar_odom.egomotion.translation import (
 from radar_odom.errors import ConfigError, EstimationError
 from radar_odom.frame import Frame
 from radar_odom.motion import rotation_to_euler
-from radar_odom.radar import SPEED_OF_LIGHT_MPS
+from radar_odom.radar import SPEED_OF_LIGHT_MPS, RadarConfig
 
 __all__ = ["YuanConfig", "YuanEstimator", "CellMeasurements"]
+
+class _Stopwatch:
+    """Wall time per named stage, accumulated over the calls."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + now - self._t
+        self._t = now
+
 
 _DEAD_CHANNEL_POWER = 1e-6
 """A channel whose mean power is below this share of the median channel's is dead."""
@@ -72,6 +86,10 @@ class YuanConfig:
     sidelobe_margin_db: float | None = 3.0
     """Drop detections that can be range or Doppler sidelobes of stronger ones (see
     :func:`~radar_odom.dsp.cfar.suppress_sidelobes`); None keeps every CFAR detection."""
+    max_fit_loss: float | None = 5e-3
+    """Cells whose best single plane wave leaves more than this share of their energy
+    unexplained (or 5 / SNR, if larger) hold several scatterers and are not used; None
+    keeps them for the robust fits to sort out."""
     dynamic_range_db: float = 100.0
     """Detections more than this below the strongest are ignored (numerical leakage)."""
     angle_cost: Literal["eq24", "free-phase"] = "free-phase"
@@ -95,6 +113,9 @@ class YuanConfig:
     False: plain least squares over all cells."""
     coarse_threshold_mps: float = 0.3
     """RANSAC inlier threshold of the Doppler-bin velocity fit [m/s]."""
+    doppler_gate_mps: float = 0.15
+    """A cell is used only when its phase-difference value of u . v lies within this of the
+    one from its own interpolated Doppler bin (a tenth of a 64-chirp bin)."""
     fine_threshold_mps: float = 0.03
     """RANSAC inlier threshold of the phase-difference velocity fit [m/s]."""
     seed: int = 0
@@ -188,17 +209,19 @@ class YuanEstimator:
         t_mid = frame.start_time_s + radar.pri_s * (u0 + u1 + cfg.group_length - 1) / 2
         self.last_cells = None
 
-        # 0. Input checks: non-finite samples and dead channels.
-        cube = frame.cube
-        if not np.all(np.isfinite(cube)):
-            return EgoMotion.invalid(t_mid, 0, "non-finite samples in the cube", self.name)
-        cube, array = _drop_dead_channels(cube, frame.array)
+        clock = _Stopwatch()
+        # 0. Dead channels are left out.
+        cube, array = _drop_dead_channels(frame.cube, frame.array)
         if array is None:
             return EgoMotion.invalid(t_mid, 0, "fewer than 3 live channels", self.name)
 
         # 1-2. Range-Doppler spectra of the two groups (Eq. 13), fast time for every channel.
         prof0 = range_profiles(cube, radar, u0, cfg.group_length, cfg.window)
         prof1 = range_profiles(cube, radar, u1, cfg.group_length, cfg.window)
+        # A non-finite sample spreads over every range bin of its chirp: bin 0 shows it.
+        if not (np.all(np.isfinite(prof0[:, :, 0])) and np.all(np.isfinite(prof1[:, :, 0]))):
+            return EgoMotion.invalid(t_mid, 0, "non-finite samples in the chirp groups", self.name)
+        clock.lap("fft")
 
         # 3. CA-CFAR on the reference channel's power at u0; one synthetic target per cell.
         power = np.abs(reference_spectrum(prof0, 0, cfg.window)) ** 2
@@ -209,6 +232,7 @@ class YuanEstimator:
         if cfg.sidelobe_margin_db is not None and cfg.window == "none":  # drop copies of strong cells
             det = suppress_sidelobes(det, cfg.group_length, cfg.sidelobe_margin_db)
         m, n = det.range_bins[: cfg.max_detections], det.doppler_bins[: cfg.max_detections]
+        clock.lap("cfar")
         if m.size < cfg.min_detections:
             return EgoMotion.invalid(t_mid, int(m.size), f"{m.size} detections, fewer than {cfg.min_detections}", self.name)
 
@@ -219,6 +243,7 @@ class YuanEstimator:
         signed_db = (db0 + db1) / 2
         signed_db = np.where(signed_db >= length / 2, signed_db - length, signed_db)
         coarse = -signed_db * radar.velocity_resolution_mps(length)  # u . v = -dR/dt
+        clock.lap("cells")
         if array.is_tdm:  # each channel's slot adds the Doppler phase of its time offset
             comp = np.exp(-4j * np.pi / radar.wavelength_m * np.outer(coarse, array.channel_time_offsets_s))
             z0, z1 = z0 * comp, z1 * comp
@@ -231,7 +256,14 @@ class YuanEstimator:
         )
         dirs0 = estimate_angles(z0, array, radar.wavelength_m, angle_cfg).directions
         dirs1 = estimate_angles(z1, array, radar.wavelength_m, angle_cfg).directions
+        clock.lap("angles")
         ok = np.all(np.isfinite(dirs0), axis=1) & np.all(np.isfinite(dirs1), axis=1) & (rb0 > 0.5)
+        # A cell holding several scatterers fits one plane wave badly: its beam-fit loss
+        # 1 - |Y^H Z|^2 / (n |Z|^2) is large (noise alone gives about 1 / SNR).
+        snr = 10 ** (det.snr_db[: m.size] / 10)
+        loss = 1 - np.minimum(_beam_fit(z0, dirs0, array, radar), _beam_fit(z1, dirs1, array, radar))
+        if cfg.max_fit_loss is not None:
+            ok &= loss <= np.maximum(cfg.max_fit_loss, 5.0 / np.maximum(snr, 1e-12))
         if np.count_nonzero(ok) < cfg.min_detections:
             return EgoMotion.invalid(t_mid, int(np.count_nonzero(ok)), "too few cells with valid angles", self.name)
         m, n, rb0, rb1, z0, z1, coarse = m[ok], n[ok], rb0[ok], rb1[ok], z0[ok], z1[ok], coarse[ok]
@@ -259,28 +291,40 @@ class YuanEstimator:
             phase = combined_phase_difference(z0, z1)
             reference = u_eff @ coarse_fit.x if cfg.ambiguity == "fit" else coarse
             fine = resolve_ambiguity(phase, reference, radar, sep, wavelengths)
+            # A cell's own Doppler must agree with its fine value: otherwise it is a moving
+            # target whose velocity happens to alias onto the static pattern (or a bad cell).
+            own = np.abs(fine - coarse) <= cfg.doppler_gate_mps
+            if np.count_nonzero(own) < cfg.min_detections:
+                raise EstimationError(f"{np.count_nonzero(own)} cells agree with their own Doppler")
+            keep = np.flatnonzero(own)
+            u, u_eff, dirs0, dirs1, phase = u[keep], u_eff[keep], dirs0[keep], dirs1[keep], phase[keep]
+            fine, coarse, wavelengths, z0, z1 = fine[keep], coarse[keep], wavelengths[keep], z0[keep], z1[keep]
+            rb0, rb1, ranges, m, n = rb0[keep], rb1[keep], ranges[keep], m[keep], n[keep]
             omega = np.zeros(3)
             for _ in range(2):  # translation and rotation, each corrected with the other
                 measured = fine - rotation_phase_term_mps(u, omega, centre)
-                vfit = self._fit(u_eff[:, None, :], measured[:, None], rng, 3, 1.0, cfg.fine_threshold_mps)
+                vfit = self._fit(u_eff[:, None, :], measured[:, None], rng, 3, 1.0, cfg.fine_threshold_mps, 64)
                 if cfg.ambiguity == "fit":  # re-resolve the cycles with the fine fit
                     fine = resolve_ambiguity(
                         phase, u_eff @ vfit.x + rotation_phase_term_mps(u, omega, centre), radar, sep, wavelengths
                     )
                     measured = fine - rotation_phase_term_mps(u, omega, centre)
-                    vfit = self._fit(u_eff[:, None, :], measured[:, None], rng, 3, 1.0, cfg.fine_threshold_mps)
+                    vfit = self._fit(u_eff[:, None, :], measured[:, None], rng, 3, 1.0, cfg.fine_threshold_mps, 64)
                 velocity = vfit.x
+                clock.lap("translation")
                 if cfg.solver == "pattern-search":
                     ratios = z1 / z0
                     ratios /= np.abs(ratios) + 1e-30
                     velocity, _ = pattern_search_velocity(
                         ratios, u_eff, radar, sep, coarse_fit.x, rotation_phase_term_mps(u, omega, centre), wavelengths
                     )
+                    clock.lap("translation")
                 # 5. Rotation.
                 omega, omega_cov, omega_v, rot_inliers = self._rotation(
                     dirs0, dirs1, rb0 * radar.range_resolution_m, rb1 * radar.range_resolution_m,
                     u, centre, velocity, omega, dt, rng, vfit.inliers,
                 )
+                clock.lap("rotation")
         except EstimationError as exc:
             return EgoMotion.invalid(t_mid, int(m.size), str(exc), self.name)
 
@@ -299,6 +343,7 @@ class YuanEstimator:
             "rotation_inliers": int(np.count_nonzero(rot_inliers)),
             "velocity_sigma_mps": vfit.sigma,
             "groups": (u0, u1),
+            "stage_seconds": clock.seconds,
         }
         return EgoMotion(t_mid, velocity, omega, cov, int(m.size), True, self.name, diagnostics)
 
@@ -329,11 +374,14 @@ class YuanEstimator:
         min_cells: int,
         dof: float,
         threshold: float | None,
+        hypotheses: int = 200,
     ) -> RobustFit:
         if a.shape[0] <= min_cells:
             raise EstimationError(f"{a.shape[0]} cells cannot determine the fit")
         if self.config.robust:
-            return robust_linear_fit(a, y, rng, min_cells=min_cells, dof_per_cell=dof, threshold=threshold)
+            return robust_linear_fit(
+                a, y, rng, min_cells=min_cells, dof_per_cell=dof, threshold=threshold, n_hypotheses=hypotheses
+            )
         return plain_linear_fit(a, y, dof_per_cell=dof)
 
     def _rotation(
@@ -379,11 +427,24 @@ class YuanEstimator:
         return fit.x, fit.covariance, sens, inliers
 
 
+def _beam_fit(
+    z: NDArray[np.complexfloating], directions: NDArray[np.float64], array: ArrayGeometry, radar: RadarConfig
+) -> NDArray[np.float64]:
+    """Share of each cell's energy that one plane wave from its direction explains, (k,)."""
+    y = steering_vectors(np.nan_to_num(directions), array, radar.wavelength_m)
+    num = np.abs(np.sum(z * np.conj(y), axis=1)) ** 2
+    den = np.sum(np.abs(z) ** 2, axis=1) * z.shape[1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, 0.0)
+
+
 def _drop_dead_channels(
     cube: NDArray[np.complexfloating], array: ArrayGeometry
 ) -> tuple[NDArray[np.complexfloating], ArrayGeometry | None]:
     """Remove channels with (almost) no power; None when fewer than 3 remain."""
-    power = np.mean(np.abs(cube[:, :: max(1, cube.shape[1] // 16), :]) ** 2, axis=(1, 2))
+    sample = cube[:, :: max(1, cube.shape[1] // 4), ::4]
+    power = np.mean(sample.real**2 + sample.imag**2, axis=(1, 2))
+    power = np.where(np.isfinite(power), power, np.inf)  # non-finite channels are caught later
     live = power > _DEAD_CHANNEL_POWER * np.median(power)
     if np.all(live):
         return cube, array

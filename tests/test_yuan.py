@@ -1,0 +1,215 @@
+"""The proposed estimator end to end: raw frames from the exact simulator to (v, omega)."""
+
+import numpy as np
+import pytest
+
+from radar_odom import (
+    ArrayGeometry,
+    ConfigError,
+    ConstantTwistMotion,
+    Frame,
+    RadarConfig,
+    SimulationConfig,
+    draw_case_a,
+    simulate_frame,
+)
+from radar_odom.egomotion.base import ESTIMATORS, EgoMotion, estimate, make_estimator
+from radar_odom.egomotion.translation import ambiguity_period_mps
+from radar_odom.egomotion.yuan import YuanConfig, YuanEstimator
+
+RADAR = RadarConfig()
+# One ambiguity period of the phase difference for the default groups (u1 - u0 = 192).
+PERIOD_MPS = ambiguity_period_mps(RADAR, 192)
+
+
+def _frames(seed: int, n: int, **draw):
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        d = draw_case_a(rng, **draw)
+        out.append((simulate_frame(d.scatterers, d.motion, RADAR, rng=1000 * seed + k), d.motion))
+    return out
+
+
+@pytest.fixture(scope="module")
+def case_a():
+    return _frames(7, 4, n_targets=50)
+
+
+def _errors(result: EgoMotion, motion: ConstantTwistMotion):
+    return result.velocity_mps - motion.velocity_mps, result.angular_velocity_radps - motion.angular_velocity_radps
+
+
+def test_registered_and_one_call(case_a):
+    assert "yuan" in ESTIMATORS
+    frame, motion = case_a[0]
+    result = estimate(frame)  # default method
+    assert result.valid and result.method == "yuan"
+    ev, _ = _errors(result, motion)
+    assert np.all(np.abs(ev) < 0.01 * PERIOD_MPS)
+
+
+def test_case_a_accuracy(case_a):
+    """Velocity within 1 % of one ambiguity period (5 mm/s); rates within 0.05 rad/s (the bar)."""
+    est = YuanEstimator()
+    for frame, motion in case_a:
+        r = est.process_frame(frame)
+        ev, ew = _errors(r, motion)
+        assert r.valid
+        assert np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev
+        assert np.all(np.abs(ew) < 0.05), ew
+        # Time of the estimate: the midpoint between the two groups' centres.
+        assert r.time_s == pytest.approx(RADAR.pri_s * (0 + 192 + 63) / 2)
+
+
+def test_covariance_is_data_driven_and_honest(case_a):
+    est = YuanEstimator()
+    nees = []
+    for frame, motion in case_a:
+        r = est.process_frame(frame)
+        cov = r.covariance
+        np.testing.assert_allclose(cov, cov.T, atol=1e-18)
+        assert np.all(np.linalg.eigvalsh(cov) > 0)
+        e = np.concatenate(_errors(r, motion))
+        nees.append(e @ np.linalg.solve(cov, e))
+    # Four trials cannot test a mean of 6 tightly; they can catch a covariance off by 10x.
+    assert 0.3 < np.mean(nees) < 40
+    # Lower SNR -> larger claimed uncertainty, from the same scene.
+    d = draw_case_a(np.random.default_rng(3), 50)
+    hi = est.process_frame(simulate_frame(d.scatterers, d.motion, RADAR, config=SimulationConfig(snr_db=20), rng=1))
+    lo = est.process_frame(simulate_frame(d.scatterers, d.motion, RADAR, config=SimulationConfig(snr_db=-15), rng=1))
+    assert np.all(lo.std[:3] > hi.std[:3])
+
+
+def test_each_correction_matters(case_a):
+    """Turning off a section-6 correction makes the velocity worse on the same frames."""
+
+    def rms(**options):
+        est = YuanEstimator(**options)
+        errs = [_errors(est.process_frame(f), m)[0] for f, m in case_a]
+        return float(np.sqrt(np.mean(np.square(errs))))
+
+    base = rms()
+    assert rms(time_alignment=False) > 3 * base
+    assert rms(window="none") > 3 * base
+    assert rms(phase_centre_correction=False) > 3 * base
+    assert rms(carrier_correction=False) > 1.1 * base  # about 1 mm/s at the far end
+    assert rms(angle_cost="eq24") > 1.5 * base
+
+
+def test_paper_modes_run_within_their_accuracy(case_a):
+    frame, motion = case_a[1]
+    ps = YuanEstimator(solver="pattern-search").process_frame(frame)
+    ev, ew = _errors(ps, motion)
+    assert ps.valid and np.all(np.abs(ev) < 0.02 * PERIOD_MPS) and np.all(np.abs(ew) < 0.05)
+    kab = YuanEstimator(rotation="kabsch").process_frame(frame)
+    _, ew = _errors(kab, motion)
+    assert kab.valid and np.all(np.abs(ew) < 0.3)  # the paper's Kabsch is weak: 0.035-0.06 rad/s mean
+
+
+def test_moving_targets_are_rejected():
+    frames = _frames(11, 3, n_targets=60, moving_fraction=0.3)
+    for frame, motion in frames:
+        r = YuanEstimator().process_frame(frame)
+        ev, ew = _errors(r, motion)
+        assert r.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS) and np.all(np.abs(ew) < 0.05), (ev, ew)
+
+
+def test_a_mover_aliased_onto_the_static_pattern_is_caught():
+    """A target moving at a whole number of ambiguity periods has a static-looking phase;
+    its own Doppler bin gives it away (dense scene, 150 targets, 30 % moving)."""
+    frame, motion = _frames(11, 1, n_targets=150, moving_fraction=0.3)[0]
+    r = YuanEstimator().process_frame(frame)
+    ev, _ = _errors(r, motion)
+    assert r.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev
+    loose = YuanEstimator(doppler_gate_mps=10.0).process_frame(frame)
+    assert np.max(np.abs(_errors(loose, motion)[0])) > 2 * np.max(np.abs(ev))
+
+
+def test_conjugate_convention_gives_the_same_estimate(case_a):
+    frame, _ = case_a[2]
+    conj_radar = RadarConfig(**{**RADAR.__dict__, "beat_sign": 1})
+    conj = Frame(np.conj(frame.cube), conj_radar, frame.array, frame.start_time_s, frame.truth)
+    a, b = YuanEstimator().process_frame(frame), YuanEstimator().process_frame(conj)
+    np.testing.assert_allclose(a.twist, b.twist, atol=1e-6)
+
+
+def test_tdm_mimo_array():
+    """4 TX x 4 RX: with TDM each channel's slot adds the Doppler phase of its time offset
+    (0.4 rad between slots here); the estimator removes it, so TDM and simultaneous channels
+    give the same estimate."""
+    lam = RADAR.wavelength_m
+    rx = [[0, 0, 0], [0, lam / 2, 0], [0, 0, lam / 2], [0, lam / 2, lam / 2]]
+    tx = [[0, 0, 0], [0, lam, 0], [0, 0, lam], [0, lam, lam]]  # a 4 x 4 virtual grid
+    d = draw_case_a(np.random.default_rng(5), 60)
+    results = []
+    for slot in (None, 4e-6):
+        array = ArrayGeometry.mimo(tx, rx, tdm_slot_s=slot, radar=RADAR)
+        frame = simulate_frame(d.scatterers, d.motion, RADAR, array, rng=2)
+        results.append(YuanEstimator().process_frame(frame))
+    simultaneous, tdm = results
+    assert tdm.valid and simultaneous.valid
+    np.testing.assert_allclose(tdm.velocity_mps, simultaneous.velocity_mps, atol=2e-3)
+    np.testing.assert_allclose(tdm.angular_velocity_radps, simultaneous.angular_velocity_radps, atol=0.02)
+    ev, ew = _errors(tdm, d.motion)
+    assert np.all(np.abs(ev) < 0.1 * PERIOD_MPS) and np.all(np.abs(ew) < 0.1)  # a 4 x 4 aperture
+
+
+def test_chirp_rate_updates(case_a):
+    frame, motion = case_a[3]
+    est = YuanEstimator()
+    updates = list(est.iter_updates(frame, stride=32, separation=64))
+    assert len(updates) == (256 - 64 - 64) // 32 + 1
+    times = [u.time_s for u in updates]
+    assert np.all(np.diff(times) == pytest.approx(32 * RADAR.pri_s))
+    for u in updates:
+        ev, _ = _errors(u, motion)
+        # A 64-chirp baseline has a third of the phase lever arm of the default 192.
+        assert u.valid and np.all(np.abs(ev) < 0.03 * PERIOD_MPS)
+    with pytest.raises(ConfigError, match="do not fit"):
+        next(est.iter_updates(frame, stride=8, separation=250))
+
+
+class TestInvalidFrames:
+    def test_nan_samples(self, case_a):
+        frame, _ = case_a[0]
+        cube = frame.cube.copy()
+        cube[3, 10, 100] = np.nan
+        r = YuanEstimator().process_frame(Frame(cube, frame.radar, frame.array))
+        assert not r.valid
+        assert np.all(np.isnan(r.twist)) and np.all(np.isinf(np.diag(r.covariance)))
+        assert "non-finite" in r.diagnostics["reason"]
+
+    def test_noise_only(self):
+        rng = np.random.default_rng(0)
+        cube = (rng.standard_normal((64, 256, 512)) + 1j * rng.standard_normal((64, 256, 512))).astype(np.complex64)
+        r = YuanEstimator().process_frame(Frame(cube, RADAR, ArrayGeometry.ura()))
+        assert not r.valid and r.n_detections < 6
+
+    def test_dead_channel_is_left_out(self, case_a):
+        frame, motion = case_a[0]
+        cube = frame.cube.copy()
+        cube[5] = 0
+        r = YuanEstimator().process_frame(Frame(cube, frame.radar, frame.array))
+        ev, _ = _errors(r, motion)
+        assert r.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS)
+
+    def test_too_few_live_channels(self, case_a):
+        frame, _ = case_a[0]
+        cube = np.zeros_like(frame.cube)
+        cube[:2] = frame.cube[:2]
+        r = YuanEstimator().process_frame(Frame(cube, frame.radar, frame.array))
+        assert not r.valid
+
+
+def test_configuration_errors():
+    with pytest.raises(ConfigError, match="rotation"):
+        YuanConfig(rotation="svd")
+    with pytest.raises(ConfigError, match="group_length"):
+        YuanConfig(group_length=0)
+    with pytest.raises(ConfigError, match="do not fit"):
+        YuanConfig(group_length=200, separation=100).groups(256)
+    with pytest.raises(ConfigError, match="unknown estimator"):
+        make_estimator("nope")
+    with pytest.raises(ConfigError, match="either config or keyword"):
+        YuanEstimator(YuanConfig(), window="none")
