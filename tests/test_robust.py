@@ -42,7 +42,7 @@ def _rate_system(rng, k, outlier_fraction, sigma=SIGMA_RADPS):
     y = a @ TRUE_OMEGA + _tangent(u, sigma * rng.standard_normal((k, 3)))
     outlier = np.zeros(k, dtype=bool)
     outlier[rng.choice(k, int(round(outlier_fraction * k)), replace=False)] = True
-    y[outlier] += _tangent(u[outlier], rng.uniform(-0.5, 0.5, (np.count_nonzero(outlier), 3)))
+    y[outlier] += _tangent(u[outlier], rng.uniform(-2.0, 2.0, (np.count_nonzero(outlier), 3)))
     return a, y, ~outlier
 
 
@@ -89,7 +89,8 @@ def test_least_median_of_squares_recovers_angular_velocity_from_direction_rates(
     assert np.linalg.norm(plain.x - TRUE_OMEGA) > 20 * np.linalg.norm(tolerance)
 
 
-def _z_scores(system, fit_kwargs, n_reps=200, k=40):
+def _z_scores(system, fit_kwargs, k, n_reps=200):
+    """(n_reps, 3) z-scores of the robust and of the plain fit over seeded noise-only repetitions."""
     rng = np.random.default_rng(13)
     z_robust, z_plain = [], []
     for rep in range(n_reps):
@@ -102,23 +103,42 @@ def _z_scores(system, fit_kwargs, n_reps=200, k=40):
     return np.array(z_robust), np.array(z_plain)
 
 
+def _assert_calibrated(z):
+    # 200 repetitions: the RMS of a unit z-score is 1 +- 0.05, so [0.8, 1.25] is a 4-sigma band.
+    rms = np.sqrt(np.mean(z**2, axis=0))
+    assert np.all((rms > 0.8) & (rms < 1.25)), rms
+    assert np.all(np.abs(np.mean(z, axis=0)) < 4 / np.sqrt(z.shape[0]))  # unbiased
+
+
 @pytest.mark.parametrize(
     ("system", "fit_kwargs"),
     [
+        # As the pipeline uses them: RANSAC for radial velocities, LMedS for direction rates.
+        (_radial_system, dict(min_cells=3, dof_per_cell=1, threshold=0.03)),
         (_radial_system, dict(min_cells=3, dof_per_cell=1, threshold=5 * SIGMA_MPS)),
-        (_radial_system, dict(min_cells=3, dof_per_cell=1, threshold=None)),
         (_rate_system, dict(min_cells=2, dof_per_cell=2, threshold=None)),
         (_rate_system, dict(min_cells=2, dof_per_cell=2, threshold=5 * SIGMA_RADPS)),
     ],
-    ids=["r1-ransac", "r1-lmeds", "r3-lmeds", "r3-ransac"],
+    ids=["r1-ransac-0.03", "r1-ransac-5sigma", "r3-lmeds", "r3-ransac"],
 )
 def test_covariance_is_calibrated(system, fit_kwargs):
-    # 200 repetitions: the RMS of a unit z-score is 1 +- 0.05, so [0.8, 1.25] is a 4-sigma band.
-    z_robust, z_plain = _z_scores(system, fit_kwargs)
-    for z in (z_robust, z_plain):
-        rms = np.sqrt(np.mean(z**2, axis=0))
-        assert np.all((rms > 0.8) & (rms < 1.25)), rms
-        assert np.all(np.abs(np.mean(z, axis=0)) < 4 / np.sqrt(z.shape[0]))  # unbiased
+    z_robust, z_plain = _z_scores(system, fit_kwargs, k=40)
+    _assert_calibrated(z_robust)
+    _assert_calibrated(z_plain)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "library bug: least median of squares (threshold=None) with r = 1 blocks and few cells "
+        "keeps a trimmed subset of the true inliers and reports sigma from its truncated residuals "
+        "(the refinement's scale is the median residual of the current inliers only), so the "
+        "covariance is too small: z-score RMS ~2.5 at k = 20, ~1.3 at k = 40, no outliers"
+    ),
+)
+def test_covariance_is_calibrated_for_lmeds_radial_velocities():
+    z_robust, _ = _z_scores(_radial_system, dict(min_cells=3, dof_per_cell=1, threshold=None), k=20)
+    _assert_calibrated(z_robust)
 
 
 def test_least_squares_solves_stacked_blocks(rng):

@@ -475,3 +475,46 @@ def _rescale_directions(
         normal = np.where(norm_normal > 0, normal * want / norm_normal, normal)
     out = inplane + normal
     return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+class _PresetYuan(YuanEstimator):
+    """A :class:`YuanEstimator` whose defaults are a named preset (options still override)."""
+
+    PRESET: dict[str, Any] = {}
+
+    def __init__(self, config: YuanConfig | None = None, **options: Any) -> None:
+        if config is not None and options:
+            raise ConfigError(f"{type(self).__name__}: give either config or keyword options, not both")
+        try:
+            super().__init__(config or YuanConfig(**{**self.PRESET, **options}))
+        except TypeError as exc:
+            raise ConfigError(f"{type(self).__name__}: {exc}") from None
+
+
+@register_estimator("yuan-pattern-search")
+class YuanPatternSearchEstimator(_PresetYuan):
+    """The paper's solvers on this pipeline: generalized pattern search for the angles
+    (Eq. 24, phase pinned to element 0) and for the translation (Eq. 27)."""
+
+    PRESET = {"solver": "pattern-search", "angle_cost": "eq24"}
+
+
+@register_estimator("yuan-paper")
+class YuanPaperEstimator(_PresetYuan):
+    """Algorithm 2 as the paper states it: no window, Eq. 24 angles and Eq. 27 translation by
+    pattern search, ambiguity from each cell's Doppler bin, Kabsch rotation, and none of the
+    corrections of METHOD.md section 6 (phase centre, carrier, time alignment, cell gates)."""
+
+    PRESET = {
+        "solver": "pattern-search",
+        "angle_cost": "eq24",
+        "window": "none",
+        "rotation": "kabsch",
+        "ambiguity": "cell",
+        "phase_centre_correction": False,
+        "time_alignment": False,
+        "carrier_correction": False,
+        "sidelobe_margin_db": None,
+        "max_fit_loss": None,
+        "doppler_gate_mps": float("inf"),
+    }
