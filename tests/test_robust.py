@@ -127,15 +127,6 @@ def test_covariance_is_calibrated(system, fit_kwargs):
     _assert_calibrated(z_plain)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "library bug: least median of squares (threshold=None) with r = 1 blocks and few cells "
-        "keeps a trimmed subset of the true inliers and reports sigma from its truncated residuals "
-        "(the refinement's scale is the median residual of the current inliers only), so the "
-        "covariance is too small: z-score RMS ~2.5 at k = 20, ~1.3 at k = 40, no outliers"
-    ),
-)
 def test_covariance_is_calibrated_for_lmeds_radial_velocities():
     z_robust, _ = _z_scores(_radial_system, dict(min_cells=3, dof_per_cell=1, threshold=None), k=20)
     _assert_calibrated(z_robust)

@@ -131,7 +131,14 @@ def robust_linear_fit(
     for _ in range(5):
         x, _ = least_squares(a[inliers], y[inliers])
         resid = _residual_norms(a, y, x)
-        scale = float(np.median(resid[inliers])) / chi_median
+        # Least median of squares assumes most cells are good: its scale is the median over
+        # all cells (Rousseeuw), with the small-sample factor; the median of the current
+        # inliers alone would shrink with every pass. RANSAC allows a majority of outliers, so
+        # its scale comes from the inliers.
+        if threshold is None:
+            scale = (1 + 5 / max(k - p, 1)) * float(np.median(resid)) / chi_median
+        else:
+            scale = float(np.median(resid[inliers])) / chi_median
         new = resid <= cut * max(scale, 1e-15)
         if np.count_nonzero(new) <= min_cells or np.array_equal(new, inliers):
             break
