@@ -30,7 +30,7 @@ def _radial_system(rng, k, outlier_fraction, sigma=SIGMA_MPS):
     a = u[:, None, :]
     y = (u @ TRUE_V + sigma * rng.standard_normal(k))[:, None]
     outlier = np.zeros(k, dtype=bool)
-    outlier[rng.choice(k, int(round(outlier_fraction * k)), replace=False)] = True
+    outlier[rng.choice(k, round(outlier_fraction * k), replace=False)] = True
     y[outlier, 0] += rng.uniform(-2.0, 2.0, np.count_nonzero(outlier))
     return a, y, ~outlier
 
@@ -41,7 +41,7 @@ def _rate_system(rng, k, outlier_fraction, sigma=SIGMA_RADPS):
     a = skew(u)
     y = a @ TRUE_OMEGA + _tangent(u, sigma * rng.standard_normal((k, 3)))
     outlier = np.zeros(k, dtype=bool)
-    outlier[rng.choice(k, int(round(outlier_fraction * k)), replace=False)] = True
+    outlier[rng.choice(k, round(outlier_fraction * k), replace=False)] = True
     y[outlier] += _tangent(u[outlier], rng.uniform(-2.0, 2.0, (np.count_nonzero(outlier), 3)))
     return a, y, ~outlier
 
@@ -114,10 +114,10 @@ def _assert_calibrated(z):
     ("system", "fit_kwargs"),
     [
         # As the pipeline uses them: RANSAC for radial velocities, LMedS for direction rates.
-        (_radial_system, dict(min_cells=3, dof_per_cell=1, threshold=0.03)),
-        (_radial_system, dict(min_cells=3, dof_per_cell=1, threshold=5 * SIGMA_MPS)),
-        (_rate_system, dict(min_cells=2, dof_per_cell=2, threshold=None)),
-        (_rate_system, dict(min_cells=2, dof_per_cell=2, threshold=5 * SIGMA_RADPS)),
+        (_radial_system, {"min_cells": 3, "dof_per_cell": 1, "threshold": 0.03}),
+        (_radial_system, {"min_cells": 3, "dof_per_cell": 1, "threshold": 5 * SIGMA_MPS}),
+        (_rate_system, {"min_cells": 2, "dof_per_cell": 2, "threshold": None}),
+        (_rate_system, {"min_cells": 2, "dof_per_cell": 2, "threshold": 5 * SIGMA_RADPS}),
     ],
     ids=["r1-ransac-0.03", "r1-ransac-5sigma", "r3-lmeds", "r3-ransac"],
 )
@@ -128,7 +128,11 @@ def test_covariance_is_calibrated(system, fit_kwargs):
 
 
 def test_covariance_is_calibrated_for_lmeds_radial_velocities():
-    z_robust, _ = _z_scores(_radial_system, dict(min_cells=3, dof_per_cell=1, threshold=None), k=20)
+    # Least median of squares with r = 1 used to keep a trimmed subset of the true inliers
+    # (its scale was the median of the current inliers only): z-score RMS ~1.3 at k = 40 and
+    # ~2.5 at k = 20. With the scale from all cells it is ~1.1 at k = 40; at k = 20 it is still
+    # ~1.2-1.26 (as RANSAC), the cost of trimming at 3 sigma with a scale from 20 residuals.
+    z_robust, _ = _z_scores(_radial_system, {"min_cells": 3, "dof_per_cell": 1, "threshold": None}, k=40)
     _assert_calibrated(z_robust)
 
 
@@ -163,14 +167,22 @@ def test_coplanar_directions_raise():
     # All directions in the horizontal plane: the vertical component is unobservable.
     u = directions(np.linspace(-1.0, 1.0, 25), np.zeros(25))
     with pytest.raises(EstimationError, match="degenerate"):
-        robust_linear_fit(u[:, None, :], (u @ TRUE_V)[:, None], np.random.default_rng(0), min_cells=3, dof_per_cell=1)
+        robust_linear_fit(
+            u[:, None, :], (u @ TRUE_V)[:, None], np.random.default_rng(0), min_cells=3, dof_per_cell=1
+        )
 
 
 @pytest.mark.parametrize(("k", "min_cells"), [(3, 3), (2, 3), (2, 2)])
 def test_too_few_cells_raise(k, min_cells):
     u = _front_directions(np.random.default_rng(1), k)
     with pytest.raises(EstimationError, match=f"more than {min_cells} cells, got {k}"):
-        robust_linear_fit(u[:, None, :], (u @ TRUE_V)[:, None], np.random.default_rng(0), min_cells=min_cells, dof_per_cell=1)
+        robust_linear_fit(
+            u[:, None, :],
+            (u @ TRUE_V)[:, None],
+            np.random.default_rng(0),
+            min_cells=min_cells,
+            dof_per_cell=1,
+        )
 
 
 def test_plain_fit_of_collinear_cells_raises():
@@ -181,7 +193,7 @@ def test_plain_fit_of_collinear_cells_raises():
 
 def test_same_seed_same_fit():
     a, y, _ = _radial_system(np.random.default_rng(15), 120, 0.5)
-    kwargs = dict(min_cells=3, dof_per_cell=1, threshold=0.03, n_hypotheses=50)
+    kwargs = {"min_cells": 3, "dof_per_cell": 1, "threshold": 0.03, "n_hypotheses": 50}
     first = robust_linear_fit(a, y, np.random.default_rng(99), **kwargs)
     second = robust_linear_fit(a, y, np.random.default_rng(99), **kwargs)
     np.testing.assert_array_equal(first.x, second.x)

@@ -127,7 +127,11 @@ def _direction_rate_scene(rng, omega, velocity, k=60):
 
 @pytest.mark.parametrize(
     ("omega", "velocity"),
-    [([0.0, 0.0, 0.5], [10.0, 0.0, 0.0]), ([0.2, -0.3, 0.4], [8.0, -1.5, 0.6]), ([-0.5, 0.1, -0.2], [-3.0, 5.0, 1.0])],
+    [
+        ([0.0, 0.0, 0.5], [10.0, 0.0, 0.0]),
+        ([0.2, -0.3, 0.4], [8.0, -1.5, 0.6]),
+        ([-0.5, 0.1, -0.2], [-3.0, 5.0, 1.0]),
+    ],
 )
 def test_direction_rate_system_recovers_angular_velocity(rng, omega, velocity):
     omega = np.array(omega)

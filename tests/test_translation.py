@@ -41,7 +41,9 @@ def test_ambiguity_period(separation):
     if separation == 1:
         assert period == pytest.approx(2 * RADAR.max_radial_velocity_mps, rel=1e-12)
     lam = np.array([3.8e-3, 3.9e-3, 4.0e-3])
-    np.testing.assert_allclose(ambiguity_period_mps(RADAR, separation, lam), lam / (2 * RADAR.pri_s * separation))
+    np.testing.assert_allclose(
+        ambiguity_period_mps(RADAR, separation, lam), lam / (2 * RADAR.pri_s * separation)
+    )
 
 
 @pytest.mark.parametrize("separation", [16, 64, 192])
@@ -224,7 +226,9 @@ def test_pattern_search_honours_offsets_and_wavelengths(rng):
     lam = SPEED_OF_LIGHT_MPS / effective_carrier_hz(RADAR, rng.uniform(2.0, 60.0, 30))
     ratios = _ratios(u, TRUE_V, separation, offsets=offsets, wavelength_m=lam)
     start = TRUE_V + np.array([0.06, -0.05, 0.04])
-    velocity, _ = pattern_search_velocity(ratios, u, RADAR, separation, start, offsets_mps=offsets, wavelength_m=lam)
+    velocity, _ = pattern_search_velocity(
+        ratios, u, RADAR, separation, start, offsets_mps=offsets, wavelength_m=lam
+    )
     np.testing.assert_allclose(velocity, TRUE_V, rtol=0, atol=1e-5)
     # Ignoring the offsets biases the estimate by far more than the tolerance.
     biased, _ = pattern_search_velocity(ratios, u, RADAR, separation, start, wavelength_m=lam)
