@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from radar_odom.array import ArrayGeometry
 from radar_odom.egomotion.base import AXES, make_estimator
 from radar_odom.errors import ConfigError, EstimationError
+from radar_odom.frame import Frame
 from radar_odom.motion import ConstantTwistMotion
 from radar_odom.radar import RadarConfig
 from radar_odom.scene import draw_case_a
@@ -293,12 +294,8 @@ def _nees(error: NDArray[np.float64], covariance: NDArray[np.float64]) -> float:
     return value if math.isfinite(value) and value >= 0 else math.nan
 
 
-def run_trial(spec: TrialSpec) -> tuple[TrialRow, ...]:
-    """Draw, simulate and estimate one trial; one row per method, in ``spec.methods`` order.
-
-    An :class:`~radar_odom.errors.EstimationError` raised by an estimator makes its row
-    invalid; any other exception propagates.
-    """
+def simulate_trial(spec: TrialSpec) -> tuple[Frame, ConstantTwistMotion]:
+    """The raw frame of one trial and the radar's true motion (deterministic in ``spec``)."""
     draw_rng, noise_rng = spec.generators()
     point = spec.point
     draw = draw_case_a(draw_rng, n_targets=int(point.n_targets), moving_fraction=point.moving_fraction)
@@ -313,6 +310,17 @@ def run_trial(spec: TrialSpec) -> tuple[TrialRow, ...]:
         config=SimulationConfig(snr_db=point.snr_db),
         rng=noise_rng,
     )
+    return frame, motion
+
+
+def run_trial(spec: TrialSpec) -> tuple[TrialRow, ...]:
+    """Draw, simulate and estimate one trial; one row per method, in ``spec.methods`` order.
+
+    An :class:`~radar_odom.errors.EstimationError` raised by an estimator makes its row
+    invalid; any other exception propagates.
+    """
+    point = spec.point
+    frame, motion = simulate_trial(spec)
     truth = motion.twist
     rows = []
     for name in spec.methods:

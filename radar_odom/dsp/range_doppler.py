@@ -139,6 +139,8 @@ def range_profiles(
     if data.ndim != 3:
         raise ConfigError(f"cube must have shape (n_virtual, n_chirps, n_samples), got {data.shape}")
     length = data.shape[1] - start if length is None else length
+    if not (isinstance(start, (int, np.integer)) and isinstance(length, (int, np.integer))):
+        raise ConfigError(f"start and length must be integers, got {start!r}, {length!r}")
     if start < 0 or length < 1 or start + length > data.shape[1]:
         raise ConfigError(
             f"chirp group start={start}, length={length} does not fit in the {data.shape[1]} chirps of the cube"
