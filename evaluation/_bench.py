@@ -45,3 +45,12 @@ def machine() -> str:
     except OSError:
         pass
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, one thread per run"
+
+
+def write_result(name: str, text: str) -> Path:
+    """Write ``text`` to ``evaluation/results/NAME`` and print it; returns the path."""
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / name
+    path.write_text(text)
+    print(text)
+    return path

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import RESULTS, machine  # noqa: E402
+from _bench import machine, write_result  # noqa: E402
 
 VARIANTS: list[tuple[str, dict]] = [
     ("default (`yuan`)", {}),
@@ -79,9 +79,7 @@ def main() -> None:
             "",
         ]
     )
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "ablation_estimator.md").write_text(text)
-    print(text)
+    write_result("ablation_estimator.md", text)
 
 
 if __name__ == "__main__":

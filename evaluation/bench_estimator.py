@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import RESULTS, machine, run_child  # noqa: E402
+from _bench import machine, run_child, write_result  # noqa: E402
 
 STAGES = ("fft", "cfar", "cells", "angles", "translation", "rotation")
 
@@ -82,9 +82,7 @@ def main() -> None:
             "",
         ]
     )
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "bench_estimator.md").write_text(text)
-    print(text)
+    write_result("bench_estimator.md", text)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import RESULTS, machine, peak_rss_mib, run_child  # noqa: E402
+from _bench import machine, peak_rss_mib, run_child, write_result  # noqa: E402
 
 
 def child(n_targets: int, repeats: int) -> None:
@@ -54,9 +54,7 @@ def main() -> None:
     text = "\n".join(
         [f"`python evaluation/bench_simulate.py --repeats {args.repeats}` on {machine()}.", "", *rows, ""]
     )
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "bench_simulate.md").write_text(text)
-    print(text)
+    write_result("bench_simulate.md", text)
 
 
 if __name__ == "__main__":

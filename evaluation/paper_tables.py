@@ -15,9 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from _bench import write_result  # noqa: E402
 
 # Yuan et al. 2023 (METHOD.md section 5): mean error, in m/s or rad/s.
 PAPER_A = {
@@ -123,10 +126,7 @@ def main() -> None:
         if result is None:
             continue
         parts += [f"Command: `{result.get('command', '')}`", "", *build(result), ""]
-    text = "\n".join(parts)
-    out = HERE / "results" / "paper_tables.md"
-    out.write_text(text)
-    print(text)
+    write_result("paper_tables.md", "\n".join(parts))
 
 
 if __name__ == "__main__":
