@@ -139,6 +139,9 @@ def register_estimator(name: str) -> Callable[[E], E]:
 
 def _load_builtin() -> None:
     """Import the modules that register the built-in estimators."""
+    import radar_odom.egomotion.kellner  # noqa: F401
+    import radar_odom.egomotion.modified_doa  # noqa: F401
+    import radar_odom.egomotion.ndt  # noqa: F401
     import radar_odom.egomotion.yuan  # noqa: F401
 
 

@@ -13,7 +13,7 @@ References
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -34,12 +34,20 @@ from radar_odom.egomotion.translation import (
     resolve_ambiguity,
     rotation_phase_term_mps,
 )
-from radar_odom.errors import ConfigError, EstimationError
+from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.frame import Frame
 from radar_odom.motion import rotation_to_euler
 from radar_odom.radar import SPEED_OF_LIGHT_MPS, RadarConfig
 
-__all__ = ["YuanConfig", "YuanEstimator", "CellMeasurements"]
+__all__ = [
+    "YuanConfig",
+    "YuanEstimator",
+    "CellMeasurements",
+    "CellConfig",
+    "CellExtractionError",
+    "DetectedCells",
+    "measure_cells",
+]
 
 class _Stopwatch:
     """Wall time per named stage, accumulated over the calls."""
@@ -142,6 +150,27 @@ class YuanConfig:
             if getattr(self, name) not in choices:
                 raise ConfigError(f"YuanConfig.{name} must be one of {', '.join(choices)}, got {getattr(self, name)!r}")
 
+    @property
+    def cells(self) -> "CellConfig":
+        """The detection and per-cell measurement settings of steps 0-4 (see :func:`measure_cells`)."""
+        return CellConfig(
+            window=self.window,
+            cfar=self.cfar,
+            sidelobe_margin_db=self.sidelobe_margin_db,
+            max_fit_loss=self.max_fit_loss,
+            dynamic_range_db=self.dynamic_range_db,
+            angles=AngleConfig(
+                solver="pattern-search" if self.solver == "pattern-search" else "newton",
+                grid_points=self.angle_grid_points,
+                cost=self.angle_cost,
+            ),
+            max_detections=self.max_detections,
+            min_detections=self.min_detections,
+            phase_centre_correction=self.phase_centre_correction,
+            carrier_correction=self.carrier_correction,
+            time_alignment=self.time_alignment,
+        )
+
     def groups(self, n_chirps: int) -> tuple[int, int]:
         """(u0, u1) for a frame of ``n_chirps`` chirps; raises if they do not fit."""
         u0 = self.first_group
@@ -179,6 +208,264 @@ class CellMeasurements:
     """(k,) cells in the final rotation fit."""
 
 
+@dataclass(frozen=True)
+class CellConfig:
+    """Settings of the detection and per-cell measurements (:func:`measure_cells`).
+
+    The proposed estimator's are :attr:`YuanConfig.cells`; the baselines that share its
+    detections (point clouds, modified DOA) take the same defaults.
+    """
+
+    window: Literal["none", "hann"] = "hann"
+    """Window of the range-Doppler spectra (see :attr:`YuanConfig.window`)."""
+    cfar: CfarConfig = field(default_factory=CfarConfig)
+    """Detection on the reference channel's range-Doppler power of the first group."""
+    sidelobe_margin_db: float | None = 3.0
+    """Sidelobe suppression margin without a window [dB]; None keeps every CFAR detection."""
+    max_fit_loss: float | None = 5e-3
+    """Largest share of a cell's energy that its best plane wave may leave unexplained (or
+    5 / SNR, if larger); None keeps every cell."""
+    dynamic_range_db: float = 100.0
+    """Detections more than this below the strongest are ignored [dB]."""
+    angles: AngleConfig = field(default_factory=lambda: AngleConfig(cost="free-phase"))
+    """Angle solver and cost (Eq. 22-24)."""
+    max_detections: int = 400
+    """At most this many detections, the strongest."""
+    min_detections: int = 6
+    """Fewer detections, or fewer cells with valid angles, raise :class:`CellExtractionError`
+    (0: never)."""
+    phase_centre_correction: bool = True
+    """Refer the effective directions to the array's phase centre (METHOD.md section 6)."""
+    carrier_correction: bool = True
+    """Scale each cell's angles by its effective carrier (residual video phase)."""
+    time_alignment: bool = True
+    """Direction of a cell: the mean of its groups' directions (else the first group's)."""
+
+    def __post_init__(self) -> None:
+        if self.window not in ("none", "hann"):
+            raise ConfigError(f"CellConfig.window must be one of none, hann, got {self.window!r}")
+        for name, minimum in (("max_detections", 1), ("min_detections", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise ConfigError(f"CellConfig.{name} must be an integer >= {minimum}, got {value!r}")
+        if not isinstance(self.cfar, CfarConfig) or not isinstance(self.angles, AngleConfig):
+            raise ConfigError(
+                f"CellConfig.cfar and .angles must be a CfarConfig and an AngleConfig, got "
+                f"{type(self.cfar).__name__} and {type(self.angles).__name__}"
+            )
+
+
+class CellExtractionError(EstimationError):
+    """A frame gave no usable set of cells; ``n_detections`` says how many there were."""
+
+    def __init__(self, message: str, n_detections: int) -> None:
+        super().__init__(message)
+        self.n_detections = int(n_detections)
+
+
+@dataclass(frozen=True, eq=False)
+class DetectedCells:
+    """Detected range-Doppler cells of one frame, measured in each of g chirp groups.
+
+    k cells, g groups of ``length`` chirps starting at ``starts``; arrays are read-only.
+    """
+
+    starts: tuple[int, ...]
+    """(g,) first chirp of each group."""
+    length: int
+    """Chirps per group."""
+    array: ArrayGeometry
+    """The live channels of the frame's array (dead ones left out), in ``values`` order."""
+    range_bins: NDArray[np.int64]
+    """(k,) detected range bin."""
+    doppler_bins: NDArray[np.int64]
+    """(k,) detected (unshifted) Doppler bin of the first group."""
+    interpolated_range_bins: NDArray[np.float64]
+    """(g, k) sub-bin range bin in each group."""
+    values: NDArray[np.complex64]
+    """(g, k, n_live) the cells' channel values (TDM slot phases removed)."""
+    group_directions: NDArray[np.float64]
+    """(g, k, 3) unit direction in each group, corrected to each cell's carrier."""
+    coarse_mps: NDArray[np.float64]
+    """(k,) u . v from the sub-bin Doppler averaged over the groups [m/s] (minus the radial
+    velocity: positive when the range shrinks)."""
+    ranges_m: NDArray[np.float64]
+    """(k,) sub-bin range averaged over the groups [m] (from the mean of the origin and the
+    phase centre)."""
+    wavelengths_m: NDArray[np.float64]
+    """(k,) effective wavelength of each cell's phases [m]."""
+    directions: NDArray[np.float64]
+    """(k, 3) unit direction (mean over the groups with ``time_alignment``)."""
+    effective_directions: NDArray[np.float64]
+    """(k, 3) directions whose projection of v the Doppler measures (phase-centre corrected)."""
+    phase_centre_m: NDArray[np.float64]
+    """(3,) point the directions refer to (zeros without ``phase_centre_correction``) [m]."""
+    power: NDArray[np.float64]
+    """(k,) power of the cell on the reference channel of the first group (|Z|^2)."""
+    snr_db: NDArray[np.float64]
+    """(k,) CFAR signal-to-noise ratio of the cell [dB]."""
+    fit_loss: NDArray[np.float64]
+    """(k,) largest share of the cell's energy its best plane wave leaves unexplained."""
+
+    def __post_init__(self) -> None:
+        for name in (
+            "range_bins", "doppler_bins", "interpolated_range_bins", "values", "group_directions",
+            "coarse_mps", "ranges_m", "wavelengths_m", "directions", "effective_directions",
+            "phase_centre_m", "power", "snr_db", "fit_loss",
+        ):
+            getattr(self, name).setflags(write=False)
+
+    def __len__(self) -> int:
+        return int(self.range_bins.shape[0])
+
+
+def measure_cells(
+    frame: Frame, config: CellConfig | None = None, starts: Sequence[int] = (0,), length: int | None = None
+) -> DetectedCells:
+    """Detect range-Doppler cells of a frame and measure them in one or more chirp groups.
+
+    The proposed estimator's steps 0-4 (METHOD.md section 3), which the baselines share:
+    dead channels are left out; range-Doppler spectra of each group (Eq. 13); CA-CFAR on the
+    reference channel's power of the first group, one synthetic target per cell (Eq. 15);
+    sub-bin range and Doppler of every cell in every group; angles per cell and group
+    (Eq. 22-24), corrected to each cell's effective carrier; cells that fit one plane wave
+    badly are dropped.
+
+    Parameters
+    ----------
+    frame : Frame
+        Raw cube with its radar and array.
+    config : CellConfig, optional
+        Detection and angle settings; default :class:`CellConfig()` (the proposed estimator's).
+    starts : sequence of int
+        First chirp of each group, the first one is the detection group (e.g. ``(u0, u1)``).
+    length : int, optional
+        Chirps per group; default all chirps from the last start.
+
+    Returns
+    -------
+    DetectedCells
+
+    Raises
+    ------
+    CellExtractionError
+        Fewer than 3 live channels, non-finite samples, or fewer than ``min_detections``
+        detections or cells with valid angles.
+    ConfigError
+        Groups that do not fit in the frame.
+    """
+    if not isinstance(frame, Frame):
+        raise DataFormatError(f"measure_cells: expected a Frame, got {type(frame).__name__}")
+    config = CellConfig() if config is None else config
+    if not isinstance(config, CellConfig):
+        raise ConfigError(f"measure_cells: config must be a CellConfig, got {type(config).__name__}")
+    starts = tuple(int(s) for s in starts)
+    if not starts:
+        raise ConfigError("measure_cells: starts must name at least one chirp group, got none")
+    length = frame.radar.n_chirps - starts[-1] if length is None else int(length)
+    return _measure_cells(frame, config, starts, length, _Stopwatch())
+
+
+def _fold_sum(items: Sequence[NDArray[Any]]) -> NDArray[Any]:
+    """``items[0] + items[1] + ...`` in that order (a new array)."""
+    total = items[0] + 0 if len(items) == 1 else items[0] + items[1]
+    for item in items[2:]:
+        total = total + item
+    return total
+
+
+def _measure_cells(
+    frame: Frame, cfg: CellConfig, starts: tuple[int, ...], length: int, clock: _Stopwatch
+) -> DetectedCells:
+    """:func:`measure_cells` with a stage timer."""
+    radar = frame.radar
+    # 0. Dead channels are left out.
+    cube, array = _drop_dead_channels(frame.cube, frame.array)
+    if array is None:
+        raise CellExtractionError("fewer than 3 live channels", 0)
+
+    # 1-2. Range-Doppler spectra of the groups (Eq. 13), fast time for every channel.
+    profiles = [range_profiles(cube, radar, start, length, cfg.window) for start in starts]
+    # A non-finite sample spreads over every range bin of its chirp: bin 0 shows it.
+    if not all(np.all(np.isfinite(prof[:, :, 0])) for prof in profiles):
+        raise CellExtractionError("non-finite samples in the chirp groups", 0)
+    clock.lap("fft")
+
+    # 3. CA-CFAR on the reference channel's power of the first group; one synthetic target per cell.
+    power = np.abs(reference_spectrum(profiles[0], 0, cfg.window)) ** 2
+    power[: 1 if cfg.window == "none" else 2, :] = 0.0  # DC leakage, not a scatterer
+    det = ca_cfar_2d(power, cfg.cfar)
+    if len(det):  # cells far below the strongest are leakage of the spectra, not scatterers
+        det = det.subset(det.power >= det.power[0] * 10 ** (-cfg.dynamic_range_db / 10))
+    if cfg.sidelobe_margin_db is not None and cfg.window == "none":  # drop copies of strong cells
+        det = suppress_sidelobes(det, length, cfg.sidelobe_margin_db)
+    m, n = det.range_bins[: cfg.max_detections], det.doppler_bins[: cfg.max_detections]
+    clock.lap("cfar")
+    if m.size < cfg.min_detections:
+        raise CellExtractionError(f"{m.size} detections, fewer than {cfg.min_detections}", int(m.size))
+
+    # Sub-bin range and Doppler of each cell in every group, and the cells' channel values.
+    peaks = [interpolate_peaks(prof, m, n, cfg.window) for prof in profiles]
+    rbs = [p[0] for p in peaks]
+    zs = [p[2] for p in peaks]
+    signed_db = _fold_sum([p[1] for p in peaks]) / len(peaks)
+    signed_db = np.where(signed_db >= length / 2, signed_db - length, signed_db)
+    coarse = -signed_db * radar.velocity_resolution_mps(length)  # u . v = -dR/dt
+    clock.lap("cells")
+    if array.is_tdm:  # each channel's slot adds the Doppler phase of its time offset
+        comp = np.exp(-4j * np.pi / radar.wavelength_m * np.outer(coarse, array.channel_time_offsets_s))
+        zs = [z * comp for z in zs]
+
+    # 4. Angles per cell in every group (Eq. 22-24).
+    dirs = [estimate_angles(z, array, radar.wavelength_m, cfg.angles).directions for z in zs]
+    clock.lap("angles")
+    ok = np.all(np.isfinite(dirs[0]), axis=1)
+    for d in dirs[1:]:
+        ok = ok & np.all(np.isfinite(d), axis=1)
+    ok = ok & (rbs[0] > 0.5)
+    # A cell holding several scatterers fits one plane wave badly: its beam-fit loss
+    # 1 - |Y^H Z|^2 / (n |Z|^2) is large (noise alone gives about 1 / SNR).
+    snr = 10 ** (det.snr_db[: m.size] / 10)
+    loss = 1 - np.minimum.reduce([_beam_fit(z, d, array, radar) for z, d in zip(zs, dirs)])
+    if cfg.max_fit_loss is not None:
+        ok &= loss <= np.maximum(cfg.max_fit_loss, 5.0 / np.maximum(snr, 1e-12))
+    if np.count_nonzero(ok) < cfg.min_detections:
+        raise CellExtractionError("too few cells with valid angles", int(np.count_nonzero(ok)))
+    m, n, coarse = m[ok], n[ok], coarse[ok]
+    rbs, zs, dirs = [rb[ok] for rb in rbs], [z[ok] for z in zs], [d[ok] for d in dirs]
+    ranges = _fold_sum(rbs) / len(rbs) * radar.range_resolution_m
+    # Each cell's phases scale with its effective carrier (residual video phase included).
+    carrier = effective_carrier_hz(radar, ranges, cfg.window) if cfg.carrier_correction else np.full(
+        ranges.shape, radar.carrier_hz
+    )
+    wavelengths = SPEED_OF_LIGHT_MPS / carrier
+    dirs = [_rescale_directions(d, radar.carrier_hz / carrier, array) for d in dirs]
+
+    # Geometry of each cell at the groups' mean time, referred to the phase centre.
+    centre = array.element_positions_m.mean(axis=0) if cfg.phase_centre_correction else np.zeros(3)
+    u = _fold_sum(dirs) if cfg.time_alignment else dirs[0].copy()
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    u_eff = effective_directions(u, ranges, centre)
+    return DetectedCells(
+        starts=starts,
+        length=int(length),
+        array=array,
+        range_bins=m,
+        doppler_bins=n,
+        interpolated_range_bins=np.stack(rbs),
+        values=np.stack(zs),
+        group_directions=np.stack(dirs),
+        coarse_mps=coarse,
+        ranges_m=ranges,
+        wavelengths_m=wavelengths,
+        directions=u,
+        effective_directions=u_eff,
+        phase_centre_m=np.array(centre, dtype=np.float64),
+        power=np.array(det.power[: ok.size][ok], dtype=np.float64),
+        snr_db=np.array(det.snr_db[: ok.size][ok], dtype=np.float64),
+        fit_loss=loss[ok],
+    )
+
 @register_estimator("yuan")
 class YuanEstimator:
     """3-D ego-motion from the phase differences of two chirp groups of one frame.
@@ -210,78 +497,19 @@ class YuanEstimator:
         self.last_cells = None
 
         clock = _Stopwatch()
-        # 0. Dead channels are left out.
-        cube, array = _drop_dead_channels(frame.cube, frame.array)
-        if array is None:
-            return EgoMotion.invalid(t_mid, 0, "fewer than 3 live channels", self.name)
-
-        # 1-2. Range-Doppler spectra of the two groups (Eq. 13), fast time for every channel.
-        prof0 = range_profiles(cube, radar, u0, cfg.group_length, cfg.window)
-        prof1 = range_profiles(cube, radar, u1, cfg.group_length, cfg.window)
-        # A non-finite sample spreads over every range bin of its chirp: bin 0 shows it.
-        if not (np.all(np.isfinite(prof0[:, :, 0])) and np.all(np.isfinite(prof1[:, :, 0]))):
-            return EgoMotion.invalid(t_mid, 0, "non-finite samples in the chirp groups", self.name)
-        clock.lap("fft")
-
-        # 3. CA-CFAR on the reference channel's power at u0; one synthetic target per cell.
-        power = np.abs(reference_spectrum(prof0, 0, cfg.window)) ** 2
-        power[: 1 if cfg.window == "none" else 2, :] = 0.0  # DC leakage, not a scatterer
-        det = ca_cfar_2d(power, cfg.cfar)
-        if len(det):  # cells far below the strongest are leakage of the spectra, not scatterers
-            det = det.subset(det.power >= det.power[0] * 10 ** (-cfg.dynamic_range_db / 10))
-        if cfg.sidelobe_margin_db is not None and cfg.window == "none":  # drop copies of strong cells
-            det = suppress_sidelobes(det, cfg.group_length, cfg.sidelobe_margin_db)
-        m, n = det.range_bins[: cfg.max_detections], det.doppler_bins[: cfg.max_detections]
-        clock.lap("cfar")
-        if m.size < cfg.min_detections:
-            return EgoMotion.invalid(t_mid, int(m.size), f"{m.size} detections, fewer than {cfg.min_detections}", self.name)
-
-        # Sub-bin range and Doppler of each cell in both groups, and the cells' channel values.
-        rb0, db0, z0 = interpolate_peaks(prof0, m, n, cfg.window)
-        rb1, db1, z1 = interpolate_peaks(prof1, m, n, cfg.window)
-        length = cfg.group_length
-        signed_db = (db0 + db1) / 2
-        signed_db = np.where(signed_db >= length / 2, signed_db - length, signed_db)
-        coarse = -signed_db * radar.velocity_resolution_mps(length)  # u . v = -dR/dt
-        clock.lap("cells")
-        if array.is_tdm:  # each channel's slot adds the Doppler phase of its time offset
-            comp = np.exp(-4j * np.pi / radar.wavelength_m * np.outer(coarse, array.channel_time_offsets_s))
-            z0, z1 = z0 * comp, z1 * comp
-
-        # 4. Angles per cell at u0 and u1 (Eq. 22-24).
-        angle_cfg = AngleConfig(
-            solver="pattern-search" if cfg.solver == "pattern-search" else "newton",
-            grid_points=cfg.angle_grid_points,
-            cost=cfg.angle_cost,
-        )
-        dirs0 = estimate_angles(z0, array, radar.wavelength_m, angle_cfg).directions
-        dirs1 = estimate_angles(z1, array, radar.wavelength_m, angle_cfg).directions
-        clock.lap("angles")
-        ok = np.all(np.isfinite(dirs0), axis=1) & np.all(np.isfinite(dirs1), axis=1) & (rb0 > 0.5)
-        # A cell holding several scatterers fits one plane wave badly: its beam-fit loss
-        # 1 - |Y^H Z|^2 / (n |Z|^2) is large (noise alone gives about 1 / SNR).
-        snr = 10 ** (det.snr_db[: m.size] / 10)
-        loss = 1 - np.minimum(_beam_fit(z0, dirs0, array, radar), _beam_fit(z1, dirs1, array, radar))
-        if cfg.max_fit_loss is not None:
-            ok &= loss <= np.maximum(cfg.max_fit_loss, 5.0 / np.maximum(snr, 1e-12))
-        if np.count_nonzero(ok) < cfg.min_detections:
-            return EgoMotion.invalid(t_mid, int(np.count_nonzero(ok)), "too few cells with valid angles", self.name)
-        m, n, rb0, rb1, z0, z1, coarse = m[ok], n[ok], rb0[ok], rb1[ok], z0[ok], z1[ok], coarse[ok]
-        dirs0, dirs1 = dirs0[ok], dirs1[ok]
-        ranges = (rb0 + rb1) / 2 * radar.range_resolution_m
-        # Each cell's phases scale with its effective carrier (residual video phase included).
-        carrier = effective_carrier_hz(radar, ranges, cfg.window) if cfg.carrier_correction else np.full(
-            ranges.shape, radar.carrier_hz
-        )
-        wavelengths = SPEED_OF_LIGHT_MPS / carrier
-        dirs0 = _rescale_directions(dirs0, radar.carrier_hz / carrier, array)
-        dirs1 = _rescale_directions(dirs1, radar.carrier_hz / carrier, array)
-
-        # Geometry of each cell at the midpoint, referred to the phase centre.
-        centre = array.element_positions_m.mean(axis=0) if cfg.phase_centre_correction else np.zeros(3)
-        u = dirs0 + dirs1 if cfg.time_alignment else dirs0.copy()
-        u /= np.linalg.norm(u, axis=1, keepdims=True)
-        u_eff = effective_directions(u, ranges, centre)
+        # 0-4. Cells: dead channels left out, range-Doppler spectra of both groups (Eq. 13),
+        # CA-CFAR on the reference channel at u0 (one synthetic target per cell), sub-bin range
+        # and Doppler, angles at u0 and u1 (Eq. 22-24), geometry referred to the phase centre.
+        try:
+            cells = _measure_cells(frame, cfg.cells, (u0, u1), cfg.group_length, clock)
+        except CellExtractionError as exc:
+            return EgoMotion.invalid(t_mid, exc.n_detections, str(exc), self.name)
+        m, n = cells.range_bins, cells.doppler_bins
+        rb0, rb1 = cells.interpolated_range_bins
+        z0, z1 = cells.values
+        dirs0, dirs1 = cells.group_directions
+        coarse, ranges, wavelengths = cells.coarse_mps, cells.ranges_m, cells.wavelengths_m
+        centre, u, u_eff = cells.phase_centre_m, cells.directions, cells.effective_directions
         rng = np.random.default_rng(cfg.seed)
 
         try:
