@@ -70,7 +70,7 @@ def table_a(result: dict) -> list[str]:
             f"| {axis} [{unit}] | " + " | ".join(_fmt(x, scale, digits) for x in paper + ours) + " |"
         )
     nees = [point["methods"][m].get("nees_mean") for m in methods]
-    rows.append("| NEES mean (6 if consistent) | - | - | " + " | ".join(_fmt(x if x is not None else math.nan, 1, 1) for x in nees) + " |")
+    rows.append("| NEES mean (consistent: number of estimated components, 6 or 3) | - | - | " + " | ".join(_fmt(x if x is not None else math.nan, 1, 1) for x in nees) + " |")
     return [f"Case A (Table II, Fig. 5): mean absolute error, {result['trials']} trials, seed {result['seed']}.", "", *rows]
 
 

@@ -283,6 +283,10 @@ class TrialRow:
         }
 
 
+NOT_ESTIMATED_VARIANCE = 1e5
+"""A component whose variance is at least this [SI units squared] is not estimated."""
+
+
 def _nees(error: NDArray[np.float64], covariance: NDArray[np.float64]) -> float:
     """``e^T C^-1 e``; NaN when it cannot be formed."""
     if not (np.all(np.isfinite(error)) and np.all(np.isfinite(covariance))):
@@ -334,7 +338,11 @@ def run_trial(spec: TrialSpec) -> tuple[TrialRow, ...]:
         elapsed = time.perf_counter() - t0
         if result is not None and result.valid:
             error = result.twist - truth
-            nees = _nees(error, result.covariance)
+            # Components an estimator does not observe (Doppler-only methods' rotation) carry a
+            # huge variance: they are not errors, and NEES counts the observed block only.
+            observed = np.diag(result.covariance) < NOT_ESTIMATED_VARIANCE
+            error[~observed] = np.nan
+            nees = _nees(error[observed], result.covariance[np.ix_(observed, observed)])
         else:
             error, nees = np.full(6, np.nan), math.nan
         rows.append(
@@ -529,13 +537,15 @@ def summarize(rows: Sequence[TrialRow]) -> MethodSummary:
     -----
     Per component with errors ``e_k`` over the ``n`` valid trials: ``mean_abs = mean |e_k|``,
     ``var = sum (e_k - mean e)^2 / (n - 1)``, ``rmse = sqrt(mean e_k^2)``,
-    ``median_abs = median |e_k|``; all NaN when ``n = 0``.
+    ``median_abs = median |e_k|``; all NaN when ``n = 0`` or when the method does not
+    estimate the component (its errors are NaN, see :data:`NOT_ESTIMATED_VARIANCE`).
     """
     valid = [r for r in rows if r.valid]
     errors = np.array([r.error for r in valid], dtype=np.float64).reshape(-1, 6)
     axes = {}
     for j, axis in enumerate(AXES):
         e = errors[:, j]
+        e = e[np.isfinite(e)]  # NaN: the method does not estimate this component
         if e.size:
             axes[axis] = AxisStats(
                 float(np.mean(np.abs(e))),
@@ -894,7 +904,7 @@ def format_table(result: MonteCarloResult) -> str:
             lines.append(f"| {axis} [{unit}] | " + " | ".join(cells) + " |")
         lines.append("| valid / invalid trials | " + " | ".join(
             f"{summary[m].n_valid} / {summary[m].n_invalid}" for m in result.methods) + " |")
-        lines.append("| NEES mean (6 if consistent) | " + " | ".join(
+        lines.append("| NEES mean (consistent: number of estimated components, 6 or 3) | " + " | ".join(
             _fmt(summary[m].nees_mean, 2) for m in result.methods) + " |")
         lines.append("| median estimation time [s] | " + " | ".join(
             _fmt(summary[m].time_median_s, 3) for m in result.methods) + " |")

@@ -213,3 +213,20 @@ def test_configuration_errors():
         make_estimator("nope")
     with pytest.raises(ConfigError, match="either config or keyword"):
         YuanEstimator(YuanConfig(), window="none")
+
+
+def test_auto_window_in_a_dense_scene():
+    """500 targets, 40 % moving (case B): Hann main lobes merge cells; the unwindowed
+    spectrum is then the better one, and `auto` finds it from the claimed uncertainty."""
+    from radar_odom.montecarlo import CASES, TrialSpec, simulate_trial
+
+    point = CASES["B"].points[2]
+    assert point.label == "40%"
+    frame, motion = simulate_trial(TrialSpec(0, 2, 1, point, RADAR, ("yuan",)))
+    auto = YuanEstimator().process_frame(frame)
+    hann = YuanEstimator(window="hann").process_frame(frame)
+    assert auto.valid and auto.diagnostics["window"] == "none"
+    err_auto = np.max(np.abs(_errors(auto, motion)[0]))
+    err_hann = np.max(np.abs(_errors(hann, motion)[0])) if hann.valid else np.inf
+    assert err_auto < 0.05 * PERIOD_MPS
+    assert err_auto < err_hann

@@ -86,8 +86,10 @@ class YuanConfig:
     ambiguity: Literal["fit", "cell"] = "fit"
     """Integer cycles of the phase difference from each cell's own Doppler bin (``cell``, the
     paper) or from a robust Doppler velocity fit over all cells, then the fine fit (``fit``)."""
-    window: Literal["none", "hann"] = "hann"
-    """Window of the range-Doppler spectra. The paper uses none; a Hann window lowers the
+    window: Literal["auto", "none", "hann"] = "auto"
+    """Window of the range-Doppler spectra. ``auto``: Hann, and also none when the Hann
+    estimate is uncertain (see :meth:`YuanEstimator.process_frame`). The paper uses none; a
+    Hann window lowers the
     sidelobes through which other scatterers leak into a cell and tilt its direction."""
     cfar: CfarConfig = field(default_factory=CfarConfig)
     """Detection on the reference channel's range-Doppler power at u0."""
@@ -111,6 +113,9 @@ class YuanConfig:
     """Fewer usable cells make the result invalid."""
     phase_centre_correction: bool = True
     """Refer directions, ranges and the rotation term to the array's phase centre."""
+    auto_window_max_std_mps: float = 1e-3
+    """With ``window="auto"``: a Hann estimate whose velocity standard deviation
+    ``sqrt(trace(C_v))`` is at most this is kept without trying the unwindowed one [m/s]."""
     carrier_correction: bool = True
     """Scale each cell's angles and radial velocity by its effective carrier, which the
     residual video phase lowers by ``mu tau`` (8.3 MHz at 20 m)."""
@@ -144,7 +149,7 @@ class YuanConfig:
             ("solver", ("fast", "pattern-search")),
             ("rotation", ("direction-rates", "kabsch")),
             ("ambiguity", ("fit", "cell")),
-            ("window", ("none", "hann")),
+            ("window", ("auto", "none", "hann")),
             ("angle_cost", ("eq24", "free-phase")),
         ):
             if getattr(self, name) not in choices:
@@ -152,9 +157,10 @@ class YuanConfig:
 
     @property
     def cells(self) -> "CellConfig":
-        """The detection and per-cell measurement settings of steps 0-4 (see :func:`measure_cells`)."""
+        """The detection and per-cell measurement settings of steps 0-4 (see :func:`measure_cells`);
+        ``window="auto"`` measures with the Hann window."""
         return CellConfig(
-            window=self.window,
+            window="hann" if self.window == "auto" else self.window,
             cfar=self.cfar,
             sidelobe_margin_db=self.sidelobe_margin_db,
             max_fit_loss=self.max_fit_loss,
@@ -487,8 +493,28 @@ class YuanEstimator:
         self.last_cells: CellMeasurements | None = None
 
     def process_frame(self, frame: Frame) -> EgoMotion:
-        """Estimate (v, omega) over one frame; invalid (not an exception) when it cannot."""
+        """Estimate (v, omega) over one frame; invalid (not an exception) when it cannot.
+
+        With ``window="auto"`` the frame is estimated with a Hann window and, when that
+        estimate's velocity uncertainty exceeds ``auto_window_max_std_mps`` (dense scenes,
+        where the wider main lobes merge cells), also without a window; the estimate with
+        the smaller velocity covariance is returned (``diagnostics["window"]`` says which).
+        """
         cfg = self.config
+        if cfg.window != "auto":
+            return self._estimate(frame, cfg)
+        first = self._estimate(frame, replace(cfg, window="hann"))
+        if first.valid and _velocity_spread(first) <= cfg.auto_window_max_std_mps:
+            return first
+        second = self._estimate(frame, replace(cfg, window="none"))
+        if not second.valid:
+            return first
+        if not first.valid or _velocity_spread(second) < _velocity_spread(first):
+            return second
+        return first
+
+    def _estimate(self, frame: Frame, cfg: YuanConfig) -> EgoMotion:
+        """One estimate with a fixed window (``cfg.window`` is ``hann`` or ``none``)."""
         radar = frame.radar
         u0, u1 = cfg.groups(radar.n_chirps)
         sep = u1 - u0
@@ -572,6 +598,7 @@ class YuanEstimator:
             "velocity_sigma_mps": vfit.sigma,
             "groups": (u0, u1),
             "stage_seconds": clock.seconds,
+            "window": cfg.window,
         }
         return EgoMotion(t_mid, velocity, omega, cov, int(m.size), True, self.name, diagnostics)
 
@@ -653,6 +680,11 @@ class YuanEstimator:
         inliers = np.zeros(u.shape[0], dtype=bool)
         inliers[idx[inl]] = True
         return fit.x, fit.covariance, sens, inliers
+
+
+def _velocity_spread(result: EgoMotion) -> float:
+    """sqrt(trace) of the velocity covariance of a result (inf when invalid)."""
+    return float(np.sqrt(np.trace(result.covariance[:3, :3]))) if result.valid else float("inf")
 
 
 def _beam_fit(
