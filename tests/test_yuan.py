@@ -230,3 +230,12 @@ def test_auto_window_in_a_dense_scene():
     err_hann = np.max(np.abs(_errors(hann, motion)[0])) if hann.valid else np.inf
     assert err_auto < 0.05 * PERIOD_MPS
     assert err_auto < err_hann
+
+
+def test_invalid_result_json_says_why(case_a):
+    frame, _ = case_a[0]
+    cube = frame.cube.copy()
+    cube[0, 0, 0] = np.inf
+    out = YuanEstimator().process_frame(Frame(cube, frame.radar, frame.array)).to_json()
+    assert out["valid"] is False and "non-finite" in out["reason"]
+    assert out["velocity_mps"] == [None, None, None]

@@ -85,7 +85,8 @@ class EgoMotion:
         )
 
     def to_json(self, truth_velocity: ArrayLike | None = None, truth_angular: ArrayLike | None = None) -> dict[str, Any]:
-        """JSON-ready dict; non-finite numbers become None. With truth, adds ``error`` (estimate - truth)."""
+        """JSON-ready dict; non-finite numbers become None. An invalid result adds ``reason``;
+        with truth, ``error`` (estimate - truth) is added."""
 
         def clean(a: NDArray[np.float64]) -> Any:
             return [clean(x) for x in a] if np.ndim(a) else (float(a) if np.isfinite(a) else None)
@@ -99,6 +100,8 @@ class EgoMotion:
             "valid": self.valid,
             "n_detections": self.n_detections,
         }
+        if not self.valid:
+            out["reason"] = str(self.diagnostics.get("reason", "invalid"))
         if truth_velocity is not None and truth_angular is not None:
             out["error"] = {
                 "velocity_mps": clean(self.velocity_mps - np.asarray(truth_velocity, dtype=float)),
