@@ -164,6 +164,81 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _png_file(text: str) -> str:
+    if not text.lower().endswith(".png"):
+        raise argparse.ArgumentTypeError(f"expected a .png file, got {text}")
+    return _output_file(text)
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def _cmd_scene_info(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from radar_odom.scenes import BUILTIN_SCENES, load_sequence, summarize_sequence
+
+    sequence = load_sequence(args.path, args.cache_dir)
+    for line in summarize_sequence(sequence).lines():
+        print(line)
+    if args.path in BUILTIN_SCENES and not Path(args.path).expanduser().exists():
+        print(f"built-in        {BUILTIN_SCENES[args.path].description}")
+    return 0
+
+
+def _cmd_scene_plot(args: argparse.Namespace) -> int:
+    from radar_odom.scenes import DriveConfig, ScattererConfig, load_sequence
+    from radar_odom.scenes.plot import plot_birdseye
+
+    sequence = load_sequence(args.path, args.cache_dir)
+    config = DriveConfig(scatterers=ScattererConfig(voxel_m=args.voxel_m, moving=args.moving))
+    path = plot_birdseye(sequence, args.out, config)
+    print(f"wrote {path}")
+    return 0
+
+
+def _add_scene_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+    scene = sub.add_parser(
+        "scene",
+        help="inspect RadarScenes sequences and the built-in scenes (scene1, scene2)",
+        description="Summaries and bird's-eye plots of a RadarScenes sequence folder (radar_data.h5, "
+        "scenes.json; sensors.json in its parent folder) or of a built-in scene, scene1 (city street) or "
+        "scene2 (campus road), generated deterministically into a cache folder on first use.",
+    )
+    scene_sub = scene.add_subparsers(dest="scene_command", metavar="SUBCOMMAND", required=True)
+    cache_help = "where built-in scenes are generated (default $RADAR_ODOM_CACHE or ~/.cache/radar_odom)"
+
+    info = scene_sub.add_parser(
+        "info",
+        help="print duration, frames, sensors, detections, speeds and virtual-radar frames",
+        description="Print a summary of a sequence: duration, radar frames (per sensor), detections and "
+        "their static share, speed, yaw rate, distance travelled and the number of 18.5 ms frames a "
+        "virtual radar can synthesise along the drive.",
+    )
+    info.add_argument("path", metavar="PATH", help="sequence folder, or scene1 / scene2")
+    info.add_argument("--cache-dir", default=None, help=cache_help)
+    info.set_defaults(handler=_cmd_scene_info)
+
+    plot = scene_sub.add_parser(
+        "plot",
+        help="bird's-eye view of the scatterers and the trajectory, as a PNG",
+        description="Plot the thinned static scatterers (by rcs), the moving detections, the car's "
+        "trajectory, the virtual side radar's path and its field of view.",
+    )
+    plot.add_argument("path", metavar="PATH", help="sequence folder, or scene1 / scene2")
+    plot.add_argument("--out", type=_png_file, required=True, help="PNG file to write")
+    plot.add_argument("--voxel-m", type=_positive_float, default=0.5, help="thinning voxel edge in m (default 0.5)")
+    plot.add_argument(
+        "--moving", choices=("moving", "drop"), default="moving", help="show or drop moving detections (default moving)"
+    )
+    plot.add_argument("--cache-dir", default=None, help=cache_help)
+    plot.set_defaults(handler=_cmd_scene_plot)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``radar-odom`` with all its subcommands."""
     parser = argparse.ArgumentParser(
@@ -236,6 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mc.add_argument("--quiet", action="store_true", help="no progress bar")
     mc.set_defaults(handler=_cmd_montecarlo)
+
+    _add_scene_parser(sub)
     return parser
 
 

@@ -152,9 +152,10 @@ def range_profiles(
     if group.dtype != np.complex64:
         group, owned = group.astype(np.complex64), True
     w = _window(window, data.shape[2])
-    if w is not None:
-        group, owned = group * w.astype(np.float32), True
-    return scipy.fft.ifft(group, axis=2, norm="forward", overwrite_x=owned)
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite samples are the caller's to check
+        if w is not None:
+            group, owned = group * w.astype(np.float32), True
+        return scipy.fft.ifft(group, axis=2, norm="forward", overwrite_x=owned)
 
 
 def reference_spectrum(
