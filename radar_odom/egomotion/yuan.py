@@ -111,6 +111,9 @@ class YuanConfig:
     """At most this many detections, the strongest."""
     min_detections: int = 6
     """Fewer usable cells make the result invalid."""
+    min_inliers: int = 6
+    """Fewer cells consistent with the fitted velocity make the result invalid: a fit of 4
+    or 5 cells has too few degrees of freedom to vouch for itself."""
     phase_centre_correction: bool = True
     """Refer directions, ranges and the rotation term to the array's phase centre."""
     auto_window_max_std_mps: float = 1e-3
@@ -135,7 +138,7 @@ class YuanConfig:
     """Seed of the random minimal sets (results are reproducible)."""
 
     def __post_init__(self) -> None:
-        for name in ("group_length", "min_detections", "max_detections", "angle_grid_points"):
+        for name in ("group_length", "min_detections", "max_detections", "angle_grid_points", "min_inliers"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"YuanConfig.{name} must be a positive integer, got {value!r}")
@@ -565,6 +568,10 @@ class YuanEstimator:
                     measured = fine - rotation_phase_term_mps(u, omega, centre)
                     vfit = self._fit(u_eff[:, None, :], measured[:, None], rng, 3, 1.0, cfg.fine_threshold_mps, 64)
                 velocity = vfit.x
+                if np.count_nonzero(vfit.inliers) < cfg.min_inliers:
+                    raise EstimationError(
+                        f"only {np.count_nonzero(vfit.inliers)} cells agree on the velocity, fewer than {cfg.min_inliers}"
+                    )
                 clock.lap("translation")
                 if cfg.solver == "pattern-search":
                     ratios = z1 / z0
@@ -683,8 +690,18 @@ class YuanEstimator:
 
 
 def _velocity_spread(result: EgoMotion) -> float:
-    """sqrt(trace) of the velocity covariance of a result (inf when invalid)."""
-    return float(np.sqrt(np.trace(result.covariance[:3, :3]))) if result.valid else float("inf")
+    """Upper 95 % confidence bound of sqrt(trace) of the velocity covariance (inf when invalid).
+
+    The covariance scales with a residual variance estimated from ``n - 3`` degrees of
+    freedom; a fit of few cells can claim a small one by chance, so results are compared by
+    ``sqrt(trace C_v) * sqrt(dof / chi2_0.05(dof))`` (x16 at 1 degree of freedom, x1.3 at 29).
+    """
+    if not result.valid:
+        return float("inf")
+    from scipy.stats import chi2
+
+    dof = max(int(result.diagnostics.get("velocity_inliers", 4)) - 3, 1)
+    return float(np.sqrt(np.trace(result.covariance[:3, :3]) * dof / chi2.ppf(0.05, dof)))
 
 
 def _beam_fit(
