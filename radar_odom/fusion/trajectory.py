@@ -1,0 +1,130 @@
+"""Timestamped body poses with optional per-pose covariance, and TUM-format file io.
+
+A TUM trajectory file has one pose per line, ``t x y z qx qy qz qw`` (time [s], position
+[m], unit quaternion with the scalar last), which ``evo_ape tum`` and ``evo_rpe tum`` read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from radar_odom.errors import DataFormatError
+from radar_odom.motion import so3_log
+
+__all__ = ["Trajectory", "pose_errors"]
+
+_TUM_COLUMNS = 8
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """A body trajectory: poses (body to world) at increasing times."""
+
+    times_s: NDArray[np.float64]
+    """(N,) strictly increasing times [s]."""
+    poses: NDArray[np.float64]
+    """(N, 4, 4) body-to-world poses."""
+    covariances: NDArray[np.float64] | None = None
+    """(N, 6, 6) covariance of each pose's body-frame right perturbation ``T exp(delta^)``,
+    ``delta`` ordered (translation [m], rotation [rad]) like our twists; None when the back
+    end has none."""
+    backend: str = ""
+    """Name of the back end that produced it."""
+    bridged: NDArray[np.bool_] | None = None
+    """(N,) True for a pose reached over an interval without a valid radar estimate."""
+
+    def __post_init__(self) -> None:
+        times = np.array(self.times_s, dtype=np.float64)
+        poses = np.array(self.poses, dtype=np.float64)
+        n = times.size
+        if times.ndim != 1 or n < 1 or np.any(np.diff(times) <= 0):
+            raise DataFormatError(f"Trajectory.times_s: expected (N,) strictly increasing, got shape {times.shape}")
+        if poses.shape != (n, 4, 4):
+            raise DataFormatError(f"Trajectory.poses: expected ({n}, 4, 4), got {poses.shape}")
+        arrays = [times, poses]
+        object.__setattr__(self, "times_s", times)
+        object.__setattr__(self, "poses", poses)
+        if self.covariances is not None:
+            cov = np.array(self.covariances, dtype=np.float64)
+            if cov.shape != (n, 6, 6):
+                raise DataFormatError(f"Trajectory.covariances: expected ({n}, 6, 6), got {cov.shape}")
+            arrays.append(cov)
+            object.__setattr__(self, "covariances", cov)
+        if self.bridged is not None:
+            br = np.array(self.bridged, dtype=bool)
+            if br.shape != (n,):
+                raise DataFormatError(f"Trajectory.bridged: expected ({n},), got {br.shape}")
+            arrays.append(br)
+            object.__setattr__(self, "bridged", br)
+        for arr in arrays:
+            arr.setflags(write=False)
+
+    def __len__(self) -> int:
+        return int(self.times_s.size)
+
+    @property
+    def positions(self) -> NDArray[np.float64]:
+        """(N, 3) body positions in the world frame [m]."""
+        return self.poses[:, :3, 3]
+
+    @property
+    def rotations(self) -> NDArray[np.float64]:
+        """(N, 3, 3) body-to-world rotations."""
+        return self.poses[:, :3, :3]
+
+    def to_tum(self, path: str | Path) -> Path:
+        """Write the trajectory in TUM format (``t x y z qx qy qz qw`` per line); returns the path."""
+        path = Path(path)
+        quat = Rotation.from_matrix(self.rotations).as_quat()  # (x, y, z, w), scalar last as TUM
+        table = np.column_stack([self.times_s, self.positions, quat])
+        np.savetxt(path, table, fmt="%.9f", header="t x y z qx qy qz qw")
+        return path
+
+    @classmethod
+    def from_tum(cls, path: str | Path, backend: str = "") -> "Trajectory":
+        """Read a TUM-format file (lines starting with ``#`` are comments)."""
+        path = Path(path)
+        try:
+            table = np.loadtxt(path, comments="#", ndmin=2)
+        except ValueError as exc:
+            raise DataFormatError(f"{path}: not a TUM trajectory ({exc})") from exc
+        if table.shape[1] != _TUM_COLUMNS or table.shape[0] < 1:
+            raise DataFormatError(
+                f"{path}: expected {_TUM_COLUMNS} columns 't x y z qx qy qz qw', got shape {table.shape}"
+            )
+        quat = table[:, 4:]
+        norms = np.linalg.norm(quat, axis=1)
+        if np.any(np.abs(norms - 1) > 1e-3):
+            raise DataFormatError(f"{path}: expected unit quaternions, got norms up to {norms.max():.4g}")
+        poses = np.tile(np.eye(4), (table.shape[0], 1, 1))
+        poses[:, :3, :3] = Rotation.from_quat(quat).as_matrix()
+        poses[:, :3, 3] = table[:, 1:4]
+        return cls(table[:, 0], poses, backend=backend)
+
+
+def pose_errors(estimate: Trajectory, truth_poses: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per-pose position error [m] and rotation error [rad] against true poses at the same times.
+
+    Parameters
+    ----------
+    estimate : Trajectory with N poses.
+    truth_poses : (N, 4, 4) true body-to-world poses.
+
+    Returns
+    -------
+    position_error_m : (N,) ``|p_est - p_true|``.
+    rotation_error_rad : (N,) angle of ``R_true^T R_est``.
+    """
+    truth = np.asarray(truth_poses, dtype=np.float64)
+    if truth.shape != estimate.poses.shape:
+        raise DataFormatError(f"pose_errors: expected truth of shape {estimate.poses.shape}, got {truth.shape}")
+    pos = np.linalg.norm(estimate.positions - truth[:, :3, 3], axis=1)
+    rot = np.array(
+        [np.linalg.norm(so3_log(t[:3, :3].T @ e[:3, :3])) for t, e in zip(truth, estimate.poses)]
+    )
+    return pos, rot
