@@ -10,9 +10,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from radar_odom.errors import ConfigError, DataFormatError
+from radar_odom.registry import registrar
 from radar_odom.frame import Frame
 
-__all__ = ["EgoMotion", "Estimator", "ESTIMATORS", "register_estimator", "make_estimator", "estimate"]
+__all__ = ["EgoMotion", "Estimator", "ESTIMATORS", "register_estimator", "make_estimator", "estimate", "build_config"]
 
 AXES = ("vx", "vy", "vz", "wx", "wy", "wz")
 """Names of the six components, in the order of :attr:`EgoMotion.twist` and the covariance."""
@@ -124,20 +125,26 @@ class Estimator(Protocol):
 ESTIMATORS: dict[str, type] = {}
 """Registered estimators by name."""
 
-E = TypeVar("E", bound=type)
+register_estimator = registrar(ESTIMATORS, "estimator")
+"""Class decorator factory: ``@register_estimator("name")`` registers an estimator class."""
 
 
-def register_estimator(name: str) -> Callable[[E], E]:
-    """Class decorator: register an estimator class under ``name``."""
+C = TypeVar("C")
 
-    def deco(cls: E) -> E:
-        if name in ESTIMATORS and ESTIMATORS[name] is not cls:
-            raise ConfigError(f"an estimator named {name!r} is already registered")
-        cls.name = name  # type: ignore[attr-defined]
-        ESTIMATORS[name] = cls
-        return cls
 
-    return deco
+def build_config(owner: str, config_type: Callable[..., C], config: C | None, options: Mapping[str, Any]) -> C:
+    """An estimator's config from either a config object or keyword options (not both).
+
+    Raises :class:`ConfigError` naming ``owner`` for both at once or for unknown options.
+    """
+    if config is not None and options:
+        raise ConfigError(f"{owner}: give either config or keyword options, not both")
+    if config is not None:
+        return config
+    try:
+        return config_type(**options)
+    except TypeError as exc:
+        raise ConfigError(f"{owner}: {exc}") from None
 
 
 def _load_builtin() -> None:

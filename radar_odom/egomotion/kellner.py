@@ -28,7 +28,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from radar_odom.egomotion.base import EgoMotion, register_estimator
+from radar_odom.egomotion.base import EgoMotion, build_config, register_estimator
 from radar_odom.egomotion.pointcloud import PointCloud, PointCloudConfig, point_cloud_from_frame
 from radar_odom.egomotion.robust import RobustFit, least_squares
 from radar_odom.egomotion.yuan import CellExtractionError
@@ -361,12 +361,8 @@ class KellnerEstimator:
     """Registered name (set by :func:`~radar_odom.egomotion.base.register_estimator`)."""
 
     def __init__(self, config: KellnerConfig | None = None, **options: Any) -> None:
-        if config is not None and options:
-            raise ConfigError(f"{type(self).__name__}: give either config or keyword options, not both")
-        try:
-            self.config = config or KellnerConfig(**{"model": self.DEFAULT_MODEL, **options})
-        except TypeError as exc:
-            raise ConfigError(f"{type(self).__name__}: {exc}") from None
+        merged = {"model": self.DEFAULT_MODEL, **options} if config is None else options
+        self.config = build_config(type(self).__name__, KellnerConfig, config, merged)
 
     def process_frame(self, frame: Frame) -> EgoMotion:
         """Point cloud of the frame (FFT, CFAR, angles, sub-bin Doppler), then :meth:`process_point_cloud`."""

@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from radar_odom.egomotion.base import EgoMotion, register_estimator
+from radar_odom.egomotion.base import EgoMotion, build_config, register_estimator
 from radar_odom.egomotion.kellner import RansacConfig, fit_point_cloud, partial_ego_motion, ransac_doppler_fit
 from radar_odom.egomotion.pointcloud import PointCloud
 from radar_odom.egomotion.yuan import CellExtractionError, YuanConfig, measure_cells
@@ -67,12 +67,7 @@ class ModifiedDoaEstimator:
     """Registered name (set by :func:`~radar_odom.egomotion.base.register_estimator`)."""
 
     def __init__(self, config: ModifiedDoaConfig | None = None, **options: Any) -> None:
-        if config is not None and options:
-            raise ConfigError("ModifiedDoaEstimator: give either config or keyword options, not both")
-        try:
-            self.config = config or ModifiedDoaConfig(**options)
-        except TypeError as exc:
-            raise ConfigError(f"ModifiedDoaEstimator: {exc}") from None
+        self.config = build_config("ModifiedDoaEstimator", ModifiedDoaConfig, config, options)
 
     def process_frame(self, frame: Frame) -> EgoMotion:
         """Estimate v over one frame; invalid (not an exception) when it cannot."""

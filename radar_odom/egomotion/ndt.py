@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2
 
-from radar_odom.egomotion.base import EgoMotion, register_estimator
+from radar_odom.egomotion.base import EgoMotion, build_config, register_estimator
 from radar_odom.egomotion.kellner import partial_ego_motion
 from radar_odom.egomotion.pointcloud import PointCloud, PointCloudConfig, point_cloud_from_frame
 from radar_odom.egomotion.yuan import CellExtractionError
@@ -488,12 +488,7 @@ class NdtEstimator:
     """Registered name (set by :func:`~radar_odom.egomotion.base.register_estimator`)."""
 
     def __init__(self, config: NdtConfig | None = None, **options: Any) -> None:
-        if config is not None and options:
-            raise ConfigError("NdtEstimator: give either config or keyword options, not both")
-        try:
-            self.config = config or NdtConfig(**options)
-        except TypeError as exc:
-            raise ConfigError(f"NdtEstimator: {exc}") from None
+        self.config = build_config("NdtEstimator", NdtConfig, config, options)
         self._previous: PointCloud | None = None
         self._last_twist: NDArray[np.float64] | None = None
 

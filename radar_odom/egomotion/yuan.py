@@ -24,7 +24,7 @@ from radar_odom.array import ArrayGeometry
 from radar_odom.dsp.angles import AngleConfig, estimate_angles, steering_vectors
 from radar_odom.dsp.cfar import CfarConfig, ca_cfar_2d, suppress_sidelobes
 from radar_odom.dsp.range_doppler import effective_carrier_hz, interpolate_peaks, range_profiles, reference_spectrum
-from radar_odom.egomotion.base import EgoMotion, register_estimator
+from radar_odom.egomotion.base import EgoMotion, build_config, register_estimator
 from radar_odom.egomotion.robust import RobustFit, plain_linear_fit, robust_linear_fit
 from radar_odom.egomotion.rotation import direction_rate_system, kabsch, skew
 from radar_odom.egomotion.translation import (
@@ -487,12 +487,7 @@ class YuanEstimator:
     """
 
     def __init__(self, config: YuanConfig | None = None, **options: Any) -> None:
-        if config is not None and options:
-            raise ConfigError("YuanEstimator: give either config or keyword options, not both")
-        try:
-            self.config = config or YuanConfig(**options)
-        except TypeError as exc:
-            raise ConfigError(f"YuanEstimator: {exc}") from None
+        self.config = build_config("YuanEstimator", YuanConfig, config, options)
         self.last_cells: CellMeasurements | None = None
 
     def process_frame(self, frame: Frame) -> EgoMotion:
@@ -760,12 +755,8 @@ class _PresetYuan(YuanEstimator):
     PRESET: dict[str, Any] = {}
 
     def __init__(self, config: YuanConfig | None = None, **options: Any) -> None:
-        if config is not None and options:
-            raise ConfigError(f"{type(self).__name__}: give either config or keyword options, not both")
-        try:
-            super().__init__(config or YuanConfig(**{**self.PRESET, **options}))
-        except TypeError as exc:
-            raise ConfigError(f"{type(self).__name__}: {exc}") from None
+        merged = {**self.PRESET, **options} if config is None else options
+        super().__init__(build_config(type(self).__name__, YuanConfig, config, merged))
 
 
 @register_estimator("yuan-pattern-search")

@@ -22,14 +22,15 @@ pose is ``T_wb = T_wr T_br^-1`` and the body twist is ``xi_b = Ad(T_br) xi_r``:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar, Protocol, TypeVar, runtime_checkable
+from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from radar_odom.egomotion.base import EgoMotion
+from radar_odom.registry import registrar
 from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.fusion.trajectory import Trajectory
 from radar_odom.motion import hat, se3_exp
@@ -135,20 +136,8 @@ class FusionBackend(Protocol):
 BACKENDS: dict[str, type] = {}
 """Registered fusion back ends by name."""
 
-B = TypeVar("B", bound=type)
-
-
-def register_backend(name: str) -> Callable[[B], B]:
-    """Class decorator: register a fusion back end class under ``name``."""
-
-    def deco(cls: B) -> B:
-        if name in BACKENDS and BACKENDS[name] is not cls:
-            raise ConfigError(f"a fusion back end named {name!r} is already registered")
-        cls.name = name  # type: ignore[attr-defined]
-        BACKENDS[name] = cls
-        return cls
-
-    return deco
+register_backend = registrar(BACKENDS, "fusion back end")
+"""Class decorator factory: ``@register_backend("name")`` registers a fusion back end class."""
 
 
 def as_pose(name: str, value: ArrayLike | None) -> NDArray[np.float64]:
