@@ -89,12 +89,19 @@ def table_b(result: dict) -> list[str]:
 
 def table_sweep(result: dict, title: str) -> list[str]:
     methods = _methods(result)
-    cols = [f"`{m}` {a}" for m in methods for a in VEL + ROT]
+    # A method's columns: the components it estimates somewhere in the sweep.
+    columns = [
+        (m, a)
+        for m in methods
+        for a in VEL + ROT
+        if any(not math.isnan(_value(p, m, a)) for p in result["points"])
+    ]
+    cols = [f"`{m}` {a}" for m, a in columns]
     rows = ["| point | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
     for point in result["points"]:
-        cells = []
-        for m in methods:
-            cells += [_fmt(_value(point, m, a), 1e3, 2) for a in VEL] + [_fmt(_value(point, m, a), 1, 4) for a in ROT]
+        cells = [
+            _fmt(_value(point, m, a), 1e3, 2) if a in VEL else _fmt(_value(point, m, a), 1, 4) for m, a in columns
+        ]
         rows.append(f"| {point['label']} | " + " | ".join(cells) + " |")
     return [f"{title}: mean absolute error, velocity [mm/s], rates [rad/s]; {result['trials']} trials per row, seed {result['seed']}.", "", *rows]
 
@@ -102,10 +109,19 @@ def table_sweep(result: dict, title: str) -> list[str]:
 def table_extreme(result: dict) -> list[str]:
     point = result["points"][0]
     rows = ["| axis | paper: proposed [km/h] | radar_odom `yuan` [km/h] | radar_odom `yuan` [mm/s] |", "|---|---:|---:|---:|"]
+    summary = point["methods"]["yuan"]
     for axis in VEL:
         ours = _value(point, "yuan", axis)
-        rows.append(f"| {axis} | {PAPER_D_EXTREME_KMH[axis]:.2f} | {ours * 3.6:.4f} | {ours * 1e3:.2f} |")
-    return [f"Case D extreme (10 000 targets, v = [18, 54, 7.2] km/h): mean absolute error, {result['trials']} trials, seed {result['seed']}.", "", *rows]
+        if math.isnan(ours):
+            rows.append(f"| {axis} | {PAPER_D_EXTREME_KMH[axis]:.2f} | invalid | invalid |")
+        else:
+            rows.append(f"| {axis} | {PAPER_D_EXTREME_KMH[axis]:.2f} | {ours * 3.6:.4f} | {ours * 1e3:.2f} |")
+    return [
+        f"Case D extreme (10 000 targets, v = [18, 54, 7.2] km/h): mean absolute error, {result['trials']} trials, "
+        f"seed {result['seed']}; `yuan` valid in {summary['n_valid']} of {summary['n_valid'] + summary['n_invalid']}.",
+        "",
+        *rows,
+    ]
 
 
 def main() -> None:
