@@ -321,7 +321,7 @@ def real_sequence():
 @needs_real_data
 def test_real_sequence_layout(real_sequence):
     assert real_sequence.name == "sequence_105"
-    assert real_sequence.mountings_path == SHARED_RADARSCENES / "sensors.json"
+    assert real_sequence.mountings_path.resolve() == (SHARED_RADARSCENES / "sensors.json").resolve()
     assert real_sequence.sensor_ids == (1, 2, 3, 4)
     assert real_sequence.n_detections > 1_000_000
     assert np.all(real_sequence.frames.stop[:-1] == real_sequence.frames.start[1:])
