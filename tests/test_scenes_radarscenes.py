@@ -14,6 +14,8 @@ from conftest import SHARED_RADARSCENES
 from radar_odom.errors import ConfigError, DataFormatError
 from radar_odom.motion import PiecewiseTwistTrajectory, se3_exp
 from radar_odom.scenes.radarscenes import (
+    odometry_integration_errors,
+    static_doppler_residuals,
     DEFAULT_MOUNTINGS,
     ODOMETRY_FIELDS,
     RADAR_DATA_FIELDS,
@@ -330,19 +332,7 @@ def test_real_sequence_layout(real_sequence):
 @needs_real_data
 def test_real_odometry_integration_reproduces_the_recorded_positions(real_sequence):
     """Integrating vx and yaw rate over 10 s lands within 1 % of the distance of x_seq, y_seq."""
-    odo = real_sequence.odometry
-    car = real_sequence.car_trajectory("odometry")
-    recorded = planar_pose_matrices(odo.x_m, odo.y_m, odo.yaw_rad)
-    integrated = car.poses(odo.times_s)
-    errors = []
-    for t0 in np.arange(0.0, real_sequence.duration_s - 10.0, 1.0):  # every 10 s window, 1 s apart
-        i0 = int(np.searchsorted(odo.times_s, t0))
-        i1 = int(np.searchsorted(odo.times_s, odo.times_s[i0] + 10.0))
-        # Anchor the integration at the recorded pose at the window's start.
-        end = recorded[i0] @ np.linalg.inv(integrated[i0]) @ integrated[i1]
-        distance = np.sum(np.hypot(np.diff(odo.x_m[i0 : i1 + 1]), np.diff(odo.y_m[i0 : i1 + 1])))
-        errors.append(np.hypot(*(end[:2, 3] - recorded[i1][:2, 3])) / distance)
-    errors = np.array(errors)
+    errors = odometry_integration_errors(real_sequence, window_s=10.0, step_s=1.0)
     assert errors[0] < 0.01  # the first 10 s
     assert np.mean(errors < 0.01) >= 0.95  # nearly every window; the worst lies in the sharpest curve
     assert errors.max() < 0.015
@@ -352,12 +342,7 @@ def test_real_odometry_integration_reproduces_the_recorded_positions(real_sequen
 @needs_real_data
 def test_real_static_detections_follow_the_doppler_model(real_sequence):
     """vr of static detections = -(sensor velocity . line of sight), through the loader's mountings."""
-    det = real_sequence.read_detections(["timestamp", "sensor_id", "azimuth_sc", "vr", "label_id"])
-    twist = real_sequence.car_trajectory().twists(real_sequence.detection_times_s(det))
-    x, y, yaw = real_sequence.mounting_arrays(det.sensor_id)
-    predicted = static_radial_velocity(det.azimuth_rad, x, y, yaw, twist[:, 0], twist[:, 5])
-    residual = (det.vr_mps - predicted)[det.is_static]
+    residual = static_doppler_residuals(real_sequence)
     assert np.median(np.abs(residual)) < 0.1
     # With the azimuth's sign flipped the model is far off: the sign convention is tested.
-    flipped = static_radial_velocity(-det.azimuth_rad, x, y, yaw, twist[:, 0], twist[:, 5])
-    assert np.median(np.abs((det.vr_mps - flipped)[det.is_static])) > 1.0
+    assert np.median(np.abs(static_doppler_residuals(real_sequence, flip_azimuth=True))) > 1.0

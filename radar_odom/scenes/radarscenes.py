@@ -67,6 +67,8 @@ from radar_odom.motion import PiecewiseTwistTrajectory
 from radar_odom.radar import RadarConfig
 
 __all__ = [
+    "odometry_integration_errors",
+    "static_doppler_residuals",
     "STATIC_LABEL",
     "LABEL_NAMES",
     "RADAR_DATA_FIELDS",
@@ -942,3 +944,46 @@ def summarize_sequence(sequence: RadarScenesSequence, radar: RadarConfig | None 
         frame_period_s=radar.frame_period_s,
         n_virtual_frames=n_virtual,
     )
+
+
+def odometry_integration_errors(
+    sequence: "RadarScenesSequence", window_s: float = 10.0, step_s: float = 1.0
+) -> NDArray[np.float64]:
+    """Position error of integrated odometry over sliding windows, per distance travelled.
+
+    For each window of ``window_s`` starting every ``step_s``, the pose integrated from vx and
+    yaw rate (:meth:`RadarScenesSequence.car_trajectory` ``"odometry"``), anchored at the
+    recorded pose at the window's start, is compared with the recorded x_seq, y_seq at its end.
+
+    Returns
+    -------
+    (n_windows,) array
+        |end position error| / distance travelled in the window (dimensionless).
+    """
+    odo = sequence.odometry
+    car = sequence.car_trajectory("odometry")
+    recorded = planar_pose_matrices(odo.x_m, odo.y_m, odo.yaw_rad)
+    integrated = car.poses(odo.times_s)
+    errors = []
+    for t0 in np.arange(0.0, sequence.duration_s - window_s, step_s):
+        i0 = int(np.searchsorted(odo.times_s, t0))
+        i1 = int(np.searchsorted(odo.times_s, odo.times_s[i0] + window_s))
+        end = recorded[i0] @ np.linalg.inv(integrated[i0]) @ integrated[i1]
+        distance = np.sum(np.hypot(np.diff(odo.x_m[i0 : i1 + 1]), np.diff(odo.y_m[i0 : i1 + 1])))
+        errors.append(np.hypot(*(end[:2, 3] - recorded[i1][:2, 3])) / distance)
+    return np.array(errors)
+
+
+def static_doppler_residuals(sequence: "RadarScenesSequence", flip_azimuth: bool = False) -> NDArray[np.float64]:
+    """Measured minus predicted radial velocity of every static detection [m/s].
+
+    The prediction is the static-scene Doppler model through the loader's mountings and the
+    car's twist at each detection's time (:func:`static_radial_velocity`); ``flip_azimuth``
+    negates the azimuth, the wrong sign convention, for comparison.
+    """
+    det = sequence.read_detections(["timestamp", "sensor_id", "azimuth_sc", "vr", "label_id"])
+    twist = sequence.car_trajectory().twists(sequence.detection_times_s(det))
+    x, y, yaw = sequence.mounting_arrays(det.sensor_id)
+    azimuth = -det.azimuth_rad if flip_azimuth else det.azimuth_rad
+    predicted = static_radial_velocity(azimuth, x, y, yaw, twist[:, 0], twist[:, 5])
+    return (det.vr_mps - predicted)[det.is_static]
