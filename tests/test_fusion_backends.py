@@ -7,24 +7,21 @@ from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.fusion import BACKENDS, FusionConfig, Trajectory, fuse, make_steps, pose_errors, simulate_imu
 from radar_odom.fusion.base import interval_bounds
 from radar_odom.fusion.imu import ImuMeasurements, ImuNoise
-from radar_odom.fusion.synthetic import DEFAULT_RADAR_STD, simulate_estimates, smooth_drive
-from radar_odom.motion import se3_exp
+from radar_odom.fusion.synthetic import (
+    DEFAULT_RADAR_STD,
+    SCENARIO_EXTRINSICS as EXTRINSICS,
+    SCENARIO_IMU_RATE_HZ as IMU_RATE_HZ,
+    SCENARIO_UPDATES as N_STEPS,
+    seeded_drive,
+    simulate_estimates,
+)
 
-N_STEPS = 300
-RATE_HZ = 50.0
-IMU_RATE_HZ = 200.0
-EXTRINSICS = se3_exp([1.5, -0.6, 0.4, 0.0, 0.05, 0.4])
-"""Radar mounted 1.5 m ahead, 0.6 m right, 0.4 m up, turned 0.4 rad."""
-IMU_BIAS = [0.02, -0.01, 0.01, 2e-4, -1e-4, 1e-4]
 ALL = ["dead-reckoning", "ekf", "gtsam-batch", "gtsam-isam2", "gtsam-imu"]
 
 
 @pytest.fixture(scope="module")
 def drive():
-    truth, times = smooth_drive(N_STEPS, RATE_HZ, substeps=4)
-    bounds = interval_bounds(times)
-    imu = simulate_imu(truth, IMU_RATE_HZ, 0.0, bounds[-1], np.random.default_rng(2), initial_bias=IMU_BIAS)
-    return truth, times, truth.poses(bounds), imu
+    return seeded_drive()
 
 
 @pytest.fixture(scope="module")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -10,9 +11,12 @@ from numpy.typing import ArrayLike, NDArray
 from radar_odom.egomotion.base import EgoMotion
 from radar_odom.errors import ConfigError
 from radar_odom.fusion.base import adjoint, as_pose, interval_bounds
-from radar_odom.motion import PiecewiseTwistTrajectory, se3_log
+from radar_odom.motion import PiecewiseTwistTrajectory, se3_exp, se3_log
 
-__all__ = ["smooth_drive", "simulate_estimates", "DEFAULT_RADAR_STD"]
+if TYPE_CHECKING:
+    from radar_odom.fusion.imu import ImuMeasurements
+
+__all__ = ["smooth_drive", "simulate_estimates", "seeded_drive", "DEFAULT_RADAR_STD"]
 
 DEFAULT_RADAR_STD = np.array([0.05, 0.05, 0.05, 0.01, 0.01, 0.01])
 """(6,) typical per-update radar twist noise (v [m/s], omega [rad/s])."""
@@ -100,3 +104,36 @@ def simulate_estimates(
         xi = to_radar @ body + noise
         out.append(EgoMotion(float(t), xi[:3], xi[3:], cov, 100, True, "synthetic"))
     return out
+
+
+SCENARIO_UPDATES = 300
+"""Updates of the seeded test drive (:func:`seeded_drive`)."""
+SCENARIO_RATE_HZ = 50.0
+"""Radar update rate of the seeded test drive [Hz]."""
+SCENARIO_IMU_RATE_HZ = 200.0
+"""IMU rate of the seeded test drive [Hz]."""
+SCENARIO_EXTRINSICS = se3_exp([1.5, -0.6, 0.4, 0.0, 0.05, 0.4])
+"""Radar pose in the body of the seeded test drive: 1.5 m ahead, 0.6 m right, 0.4 m up, turned 0.4 rad."""
+SCENARIO_IMU_BIAS = (0.02, -0.01, 0.01, 2e-4, -1e-4, 1e-4)
+"""Initial accelerometer [m/s^2] and gyroscope [rad/s] biases of the seeded test drive's IMU."""
+
+
+def seeded_drive() -> tuple[PiecewiseTwistTrajectory, NDArray[np.float64], NDArray[np.float64], "ImuMeasurements"]:
+    """The drive that the fusion tests and ``evaluation/fusion_accuracy.py`` share.
+
+    300 updates at 50 Hz of :func:`smooth_drive` (4 twist changes per update), its
+    ground-truth body poses at the update boundaries, and a 200 Hz IMU with the biases
+    :data:`SCENARIO_IMU_BIAS` (seed 2). The radar is mounted as :data:`SCENARIO_EXTRINSICS`.
+
+    Returns
+    -------
+    truth, times_s, truth_poses (n + 1, 4, 4), imu
+    """
+    from radar_odom.fusion.imu import simulate_imu
+
+    truth, times = smooth_drive(SCENARIO_UPDATES, SCENARIO_RATE_HZ, substeps=4)
+    bounds = interval_bounds(times)
+    imu = simulate_imu(
+        truth, SCENARIO_IMU_RATE_HZ, 0.0, bounds[-1], np.random.default_rng(2), initial_bias=list(SCENARIO_IMU_BIAS)
+    )
+    return truth, times, truth.poses(bounds), imu
