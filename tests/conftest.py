@@ -31,3 +31,19 @@ def lone_scatterer_direction(azimuth_deg: float, elevation_deg: float) -> np.nda
 @pytest.fixture
 def ura() -> ArrayGeometry:
     return ArrayGeometry.ura()
+
+
+def case_a_frames(seed: int, n: int, noise_seed_stride: int = 1000, **draw):
+    """n frames of the paper's case-A draw (Table I radar) with their true motions.
+
+    Scene and motion from ``default_rng(seed)``; frame k's noise from seed
+    ``noise_seed_stride * seed + k``; ``draw`` goes to :func:`radar_odom.draw_case_a`.
+    """
+    from radar_odom import RadarConfig, draw_case_a, simulate_frame
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        d = draw_case_a(rng, **draw)
+        out.append((simulate_frame(d.scatterers, d.motion, RadarConfig(), rng=noise_seed_stride * seed + k), d.motion))
+    return out

@@ -4,8 +4,9 @@ import json
 
 import numpy as np
 import pytest
+from conftest import case_a_frames
 
-from radar_odom import ConstantTwistMotion, RadarConfig, Scatterers, draw_case_a, simulate_frame
+from radar_odom import ConstantTwistMotion, RadarConfig, Scatterers, simulate_frame
 from radar_odom.cli import main
 from radar_odom.egomotion.base import ESTIMATORS, estimate, make_estimator
 from radar_odom.egomotion.kellner import (
@@ -29,12 +30,7 @@ within 0.03 bin (sub-bin interpolation, phase centre); least squares over about 
 
 
 def _frames(seed, n, **draw):
-    rng = np.random.default_rng(seed)
-    out = []
-    for k in range(n):
-        d = draw_case_a(rng, **draw)
-        out.append((simulate_frame(d.scatterers, d.motion, RADAR, rng=100 * seed + k), d.motion))
-    return out
+    return case_a_frames(seed, n, noise_seed_stride=100, **draw)
 
 
 @pytest.fixture(scope="module")

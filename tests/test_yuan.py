@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import case_a_frames
 
 from radar_odom import (
     ArrayGeometry,
@@ -22,13 +23,8 @@ RADAR = RadarConfig()
 PERIOD_MPS = ambiguity_period_mps(RADAR, 192)
 
 
-def _frames(seed: int, n: int, **draw):
-    rng = np.random.default_rng(seed)
-    out = []
-    for k in range(n):
-        d = draw_case_a(rng, **draw)
-        out.append((simulate_frame(d.scatterers, d.motion, RADAR, rng=1000 * seed + k), d.motion))
-    return out
+def _frames(seed, n, **draw):
+    return case_a_frames(seed, n, noise_seed_stride=1000, **draw)
 
 
 @pytest.fixture(scope="module")
