@@ -16,7 +16,13 @@ __all__ = ["Truth", "Frame"]
 
 @dataclass(frozen=True, eq=False)
 class Truth:
-    """Ground-truth motion of the radar over a frame, in its own frame."""
+    """Ground-truth motion of the radar over a frame, in its own frame.
+
+    Raises
+    ------
+    DataFormatError
+        If a vector does not have shape (3,).
+    """
 
     velocity_mps: NDArray[np.float64]
     """(3,) velocity [m/s]."""
@@ -38,6 +44,12 @@ class Frame:
 
     ``radar.n_chirps`` and ``radar.n_samples`` equal the cube's dimensions, and
     ``array.n_virtual`` its first dimension.
+
+    Raises
+    ------
+    DataFormatError
+        If the cube is not a complex 3-D array of shape
+        ``(array.n_virtual, radar.n_chirps, radar.n_samples)``.
     """
 
     cube: NDArray[np.complex64]

@@ -38,10 +38,23 @@ _RADAR_ATTRS = ("carrier_hz", "slope_hz_per_s", "sample_rate_hz", "pri_s", "beat
 def save_frame(path: str | os.PathLike[str], frame: Frame) -> Path:
     """Write a frame to an HDF5 file in format v1 (overwriting it).
 
+    Parameters
+    ----------
+    path : str or path-like
+        File to write; its folder must exist.
+    frame : Frame
+        The frame; its cube is stored as complex64 (n_virtual, n_chirps, n_samples), the
+        array as virtual element positions [m] (and channel time offsets [s] when non-zero).
+
     Returns
     -------
     Path
         The path written.
+
+    Raises
+    ------
+    DataFormatError
+        If the folder does not exist or the file cannot be opened for writing.
     """
     import h5py
 
@@ -73,6 +86,17 @@ def save_frame(path: str | os.PathLike[str], frame: Frame) -> Path:
 
 def load_frame(path: str | os.PathLike[str]) -> Frame:
     """Read a format-v1 frame file.
+
+    Parameters
+    ----------
+    path : str or path-like
+        HDF5 file in the layout of the module docstring.
+
+    Returns
+    -------
+    Frame
+        Cube as complex64 (n_virtual, n_chirps, n_samples); the array is built with
+        :meth:`~radar_odom.array.ArrayGeometry.from_virtual` (no ``grid_shape``).
 
     Raises
     ------

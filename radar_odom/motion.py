@@ -36,7 +36,18 @@ _SMALL_ANGLE_RAD = 1e-6
 
 
 def hat(w: ArrayLike) -> NDArray[np.float64]:
-    """Skew-symmetric matrix ``[w]_x`` of a 3-vector, so that ``hat(w) @ x == cross(w, x)``."""
+    """Skew-symmetric matrix ``[w]_x`` of a 3-vector, so that ``hat(w) @ x == cross(w, x)``.
+
+    Parameters
+    ----------
+    w : (3,) array
+        Any 3-vector (a rotation vector [rad] or an angular velocity [rad/s]).
+
+    Returns
+    -------
+    (3, 3) array
+        ``[[0, -w_z, w_y], [w_z, 0, -w_x], [-w_y, w_x, 0]]``, in the unit of ``w``.
+    """
     x, y, z = np.asarray(w, dtype=np.float64)
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
@@ -54,7 +65,19 @@ def _so3_coefficients(theta: float) -> tuple[float, float, float]:
 
 
 def so3_exp(w: ArrayLike) -> NDArray[np.float64]:
-    """Rotation matrix ``exp([w]_x)`` of a rotation vector ``w`` [rad] (Rodrigues)."""
+    """Rotation matrix ``exp([w]_x)`` of a rotation vector ``w`` [rad] (Rodrigues).
+
+    Parameters
+    ----------
+    w : (3,) array
+        Rotation vector: axis times angle [rad].
+
+    Returns
+    -------
+    (3, 3) array
+        Rotation matrix ``I + sin(t)/t [w]_x + (1 - cos(t))/t^2 [w]_x^2``, ``t = |w|``
+        (series expansion near ``t = 0``).
+    """
     w = np.asarray(w, dtype=np.float64)
     a, b, _ = _so3_coefficients(float(np.linalg.norm(w)))
     k = hat(w)
@@ -62,7 +85,18 @@ def so3_exp(w: ArrayLike) -> NDArray[np.float64]:
 
 
 def so3_log(rotation: ArrayLike) -> NDArray[np.float64]:
-    """Rotation vector [rad] of a rotation matrix (inverse of :func:`so3_exp`)."""
+    """Rotation vector [rad] of a rotation matrix (inverse of :func:`so3_exp`).
+
+    Parameters
+    ----------
+    rotation : (3, 3) array
+        Rotation matrix.
+
+    Returns
+    -------
+    (3,) array
+        Rotation vector ``w`` with ``|w|`` in [0, pi] [rad], such that ``so3_exp(w) == rotation``.
+    """
     r = np.asarray(rotation, dtype=np.float64)
     cos_theta = np.clip((np.trace(r) - 1) / 2, -1.0, 1.0)
     theta = float(np.arccos(cos_theta))
@@ -83,7 +117,25 @@ def so3_log(rotation: ArrayLike) -> NDArray[np.float64]:
 
 
 def se3_exp(twist: ArrayLike) -> NDArray[np.float64]:
-    """Pose ``exp([v, omega]^)`` of a twist ``(v_x, v_y, v_z, w_x, w_y, w_z)`` (4 x 4)."""
+    """Pose ``exp([v, omega]^)`` of a twist ``(v_x, v_y, v_z, w_x, w_y, w_z)`` (4 x 4).
+
+    Parameters
+    ----------
+    twist : (6,) array
+        ``(v, omega)``: translation part [m] and rotation vector [rad], i.e. a body twist
+        [m/s, rad/s] multiplied by a duration [s].
+
+    Returns
+    -------
+    (4, 4) array
+        Homogeneous pose ``[[R, V v], [0, 1]]`` with ``R = so3_exp(omega)``; the translation
+        [m] is in the frame at the start of the motion.
+
+    Raises
+    ------
+    ConfigError
+        If ``twist`` does not have shape (6,).
+    """
     xi = np.asarray(twist, dtype=np.float64)
     if xi.shape != (6,):
         raise ConfigError(f"se3_exp: twist must have shape (6,), got {xi.shape}")
@@ -98,7 +150,19 @@ def se3_exp(twist: ArrayLike) -> NDArray[np.float64]:
 
 
 def se3_log(pose: ArrayLike) -> NDArray[np.float64]:
-    """Twist ``(v, omega)`` of a 4 x 4 pose (inverse of :func:`se3_exp`)."""
+    """Twist ``(v, omega)`` of a 4 x 4 pose (inverse of :func:`se3_exp`).
+
+    Parameters
+    ----------
+    pose : (4, 4) array
+        Homogeneous pose ``[[R, p], [0, 1]]``, ``p`` in [m].
+
+    Returns
+    -------
+    (6,) array
+        ``(v, omega)``: translation part [m] and rotation vector [rad] with
+        ``se3_exp(twist) == pose``; divide by a duration to get a body twist [m/s, rad/s].
+    """
     t = np.asarray(pose, dtype=np.float64)
     w = so3_log(t[:3, :3])
     theta = float(np.linalg.norm(w))
@@ -112,7 +176,18 @@ def se3_log(pose: ArrayLike) -> NDArray[np.float64]:
 
 
 def euler_to_rotation(pitch_rad: float, roll_rad: float, yaw_rad: float) -> NDArray[np.float64]:
-    """``R = Rz(yaw) Ry(roll) Rx(pitch)`` (paper Eq. 8: pitch about x, roll about y, yaw about z)."""
+    """``R = Rz(yaw) Ry(roll) Rx(pitch)`` (paper Eq. 8: pitch about x, roll about y, yaw about z).
+
+    Parameters
+    ----------
+    pitch_rad, roll_rad, yaw_rad : float
+        Rotation angles about the radar's x, y and z axes [rad].
+
+    Returns
+    -------
+    (3, 3) array
+        Rotation matrix (Eq. 8); :func:`rotation_to_euler` inverts it (Eq. 29).
+    """
     cx, sx = np.cos(pitch_rad), np.sin(pitch_rad)
     cy, sy = np.cos(roll_rad), np.sin(roll_rad)
     cz, sz = np.cos(yaw_rad), np.sin(yaw_rad)
@@ -123,7 +198,20 @@ def euler_to_rotation(pitch_rad: float, roll_rad: float, yaw_rad: float) -> NDAr
 
 
 def rotation_to_euler(rotation: ArrayLike) -> NDArray[np.float64]:
-    """(pitch, roll, yaw) [rad] of ``R = Rz(yaw) Ry(roll) Rx(pitch)`` (paper Eq. 29)."""
+    """(pitch, roll, yaw) [rad] of ``R = Rz(yaw) Ry(roll) Rx(pitch)`` (paper Eq. 29).
+
+    Parameters
+    ----------
+    rotation : (3, 3) array
+        Rotation matrix composed as in Eq. 8.
+
+    Returns
+    -------
+    (3,) array
+        ``(pitch, roll, yaw)`` [rad]: ``pitch = atan2(R32, R33)``,
+        ``roll = atan2(-R31, sqrt(R11^2 + R21^2))``, ``yaw = atan2(R21, R11)`` (Eq. 29);
+        roll in [-pi/2, pi/2], pitch and yaw in (-pi, pi].
+    """
     r = np.asarray(rotation, dtype=np.float64)
     pitch = np.arctan2(r[2, 1], r[2, 2])
     roll = np.arctan2(-r[2, 0], np.hypot(r[0, 0], r[1, 0]))
@@ -141,7 +229,16 @@ def _as_vector3(name: str, value: ArrayLike) -> NDArray[np.float64]:
 
 @dataclass(frozen=True, eq=False)
 class ConstantTwistMotion:
-    """The radar moving with a constant body twist from pose ``pose0`` at time ``t0_s``."""
+    """The radar moving with a constant body twist from pose ``pose0`` at time ``t0_s``.
+
+    The pose at time t is ``pose0 @ se3_exp((t - t0_s) * twist)``. The vectors are stored
+    read-only.
+
+    Raises
+    ------
+    ConfigError
+        If a velocity is not a finite 3-vector or ``pose0`` is not 4 x 4.
+    """
 
     velocity_mps: NDArray[np.float64]
     """(3,) radar velocity in its own frame [m/s]."""
@@ -165,11 +262,22 @@ class ConstantTwistMotion:
 
     @property
     def twist(self) -> NDArray[np.float64]:
-        """(6,) body twist (v, omega)."""
+        """(6,) body twist (v [m/s], omega [rad/s])."""
         return np.concatenate([self.velocity_mps, self.angular_velocity_radps])
 
     def poses(self, times_s: ArrayLike) -> NDArray[np.float64]:
-        """(n, 4, 4) radar-to-world poses at the given times [s] (exact SE(3) exponential)."""
+        """(n, 4, 4) radar-to-world poses at the given times [s] (exact SE(3) exponential).
+
+        Parameters
+        ----------
+        times_s : float or (n,) array
+            Absolute times [s] (not relative to ``t0_s``); any times, before ``t0_s`` too.
+
+        Returns
+        -------
+        (n, 4, 4) array
+            ``pose0 @ se3_exp((t - t0_s) * twist)`` for each time, translations in [m].
+        """
         t = np.atleast_1d(np.asarray(times_s, dtype=np.float64)) - self.t0_s
         return _constant_twist_poses(self.pose0, self.twist, t)
 
@@ -203,12 +311,19 @@ class PiecewiseTwistTrajectory:
 
     The ground truth of a multi-frame drive: segment k runs from ``times_s[k]`` to
     ``times_s[k + 1]`` with twist ``twists[k]``, starting from ``pose0`` at ``times_s[0]``.
+    The arrays are stored read-only.
+
+    Raises
+    ------
+    ConfigError
+        If ``times_s`` is not strictly increasing with at least two entries, or ``twists``
+        is not (n, 6).
     """
 
     times_s: NDArray[np.float64]
     """(n + 1,) strictly increasing knot times [s]."""
     twists: NDArray[np.float64]
-    """(n, 6) body twists (v, omega) of the segments."""
+    """(n, 6) body twists (v [m/s], omega [rad/s]) of the segments."""
     pose0: NDArray[np.float64] | None = None
     """4 x 4 pose at ``times_s[0]``; identity when None."""
 
@@ -235,22 +350,57 @@ class PiecewiseTwistTrajectory:
 
     @property
     def knot_poses(self) -> NDArray[np.float64]:
-        """(n + 1, 4, 4) poses at the knot times."""
+        """(n + 1, 4, 4) radar-to-world poses at the knot times (translation [m])."""
         return self._knots  # type: ignore[attr-defined]
 
     def segment_index(self, t_s: ArrayLike) -> NDArray[np.intp]:
-        """Index of the segment holding each time (clamped to the first and last segment)."""
+        """Index of the segment holding each time (clamped to the first and last segment).
+
+        Parameters
+        ----------
+        t_s : float or (m,) array
+            Times [s].
+
+        Returns
+        -------
+        (m,) int array
+            ``k`` with ``times_s[k] <= t < times_s[k + 1]``; times before the first knot give 0,
+            times at or after the last knot give ``n - 1``.
+        """
         idx = np.searchsorted(self.times_s, np.atleast_1d(t_s), side="right") - 1
         return np.clip(idx, 0, self.twists.shape[0] - 1)
 
     def motion(self, k: int) -> ConstantTwistMotion:
-        """Segment ``k`` as a :class:`ConstantTwistMotion`."""
+        """Segment ``k`` as a :class:`ConstantTwistMotion`.
+
+        Parameters
+        ----------
+        k : int
+            Segment index, 0 <= k < n (negative indices count from the end, as numpy's).
+
+        Returns
+        -------
+        ConstantTwistMotion
+            Twist ``twists[k]`` from pose ``knot_poses[k]`` at time ``times_s[k]`` [s].
+        """
         return ConstantTwistMotion(
             self.twists[k, :3], self.twists[k, 3:], self.knot_poses[k], float(self.times_s[k])
         )
 
     def poses(self, times_s: ArrayLike) -> NDArray[np.float64]:
-        """(n, 4, 4) poses at arbitrary times (extrapolated with the end twists outside)."""
+        """(m, 4, 4) poses at arbitrary times (extrapolated with the end twists outside).
+
+        Parameters
+        ----------
+        times_s : float or (m,) array
+            Times [s].
+
+        Returns
+        -------
+        (m, 4, 4) array
+            Radar-to-world poses (translation [m]); before ``times_s[0]`` and after
+            ``times_s[-1]`` the first and last segment's twist is extrapolated.
+        """
         t = np.atleast_1d(np.asarray(times_s, dtype=np.float64))
         seg = self.segment_index(t)
         out = np.empty((t.size, 4, 4))
@@ -260,5 +410,17 @@ class PiecewiseTwistTrajectory:
         return out
 
     def twist_at(self, times_s: ArrayLike) -> NDArray[np.float64]:
-        """(n, 6) body twist at the given times."""
+        """(m, 6) body twist at the given times.
+
+        Parameters
+        ----------
+        times_s : float or (m,) array
+            Times [s].
+
+        Returns
+        -------
+        (m, 6) array
+            Twist ``(v [m/s], omega [rad/s])`` of the segment holding each time (see
+            :meth:`segment_index`).
+        """
         return self.twists[self.segment_index(times_s)]

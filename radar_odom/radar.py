@@ -123,11 +123,43 @@ class RadarConfig:
         return self.wavelength_m / (4 * self.pri_s)
 
     def doppler_resolution_hz(self, n_chirps: int | None = None) -> float:
-        """Doppler bin size 1 / (N T) [Hz] for a DFT over ``n_chirps`` chirps (default: the frame)."""
+        """Doppler bin size 1 / (N T) [Hz] for a DFT over ``n_chirps`` chirps (default: the frame).
+
+        Parameters
+        ----------
+        n_chirps : int, optional
+            DFT length N in chirps; default :attr:`n_chirps`.
+
+        Returns
+        -------
+        float
+            Doppler frequency resolution [Hz].
+
+        Raises
+        ------
+        ConfigError
+            If ``n_chirps`` is not a positive integer.
+        """
         return 1.0 / (self._chirp_count(n_chirps) * self.pri_s)
 
     def velocity_resolution_mps(self, n_chirps: int | None = None) -> float:
-        """Radial velocity bin size lambda / (2 N T) [m/s] for a DFT over ``n_chirps`` chirps."""
+        """Radial velocity bin size lambda / (2 N T) [m/s] for a DFT over ``n_chirps`` chirps.
+
+        Parameters
+        ----------
+        n_chirps : int, optional
+            DFT length N in chirps; default :attr:`n_chirps`.
+
+        Returns
+        -------
+        float
+            Radial velocity resolution [m/s] (with ``f_d = 2 v_r / lambda``).
+
+        Raises
+        ------
+        ConfigError
+            If ``n_chirps`` is not a positive integer.
+        """
         return self.wavelength_m / (2 * self._chirp_count(n_chirps) * self.pri_s)
 
     def _chirp_count(self, n_chirps: int | None) -> int:

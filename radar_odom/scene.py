@@ -22,6 +22,19 @@ def amplitude_from_rcs(rcs_dbsm: ArrayLike, rng: np.random.Generator | None = No
     """Complex amplitudes ``sqrt(sigma) exp(j phase)`` from RCS values in dBsm.
 
     The phase is uniform on [0, 2 pi) from ``rng`` (zero when ``rng`` is None).
+
+    Parameters
+    ----------
+    rcs_dbsm : float or array, any shape
+        Radar cross-sections ``10 log10(sigma / 1 m^2)`` [dBsm].
+    rng : numpy.random.Generator, optional
+        Source of the random phases; None gives real, positive amplitudes.
+
+    Returns
+    -------
+    complex array, shape of ``rcs_dbsm``
+        Linear amplitudes ``alpha_o`` of Eq. 11, ``|alpha|^2 = sigma`` (sigma in m^2, taken
+        as a dimensionless power scale; no radar equation is applied).
     """
     rcs = np.asarray(rcs_dbsm, dtype=np.float64)
     mag = np.sqrt(10.0 ** (rcs / 10.0))
@@ -30,7 +43,21 @@ def amplitude_from_rcs(rcs_dbsm: ArrayLike, rng: np.random.Generator | None = No
 
 
 def directions(azimuth_rad: ArrayLike, elevation_rad: ArrayLike) -> NDArray[np.float64]:
-    """(..., 3) unit vectors ``[cos(az) cos(el), sin(az) cos(el), sin(el)]`` (Eq. 28)."""
+    """(..., 3) unit vectors ``[cos(az) cos(el), sin(az) cos(el), sin(el)]`` (Eq. 28).
+
+    Parameters
+    ----------
+    azimuth_rad : float or (...) array
+        Azimuth theta in the x-y plane from boresight x towards y [rad].
+    elevation_rad : float or (...) array
+        Elevation phi from the x-y plane towards z [rad]; broadcast with ``azimuth_rad``.
+
+    Returns
+    -------
+    (..., 3) array
+        Unit direction vectors in the radar frame; times the range [m] they give the
+        Cartesian points of Eq. 9 / 28.
+    """
     az = np.asarray(azimuth_rad, dtype=np.float64)
     el = np.asarray(elevation_rad, dtype=np.float64)
     return np.stack([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)], axis=-1)
@@ -41,6 +68,12 @@ class Scatterers:
     """Point scatterers in the world frame, each with its own constant velocity.
 
     Position at time t: ``positions_m + velocities_mps * (t - reference_time_s)``.
+    The arrays are stored read-only; ``len()`` is the number of scatterers.
+
+    Raises
+    ------
+    ConfigError
+        If the arrays do not have shapes (n, 3), (n,) and (n, 3) or are not finite.
     """
 
     positions_m: NDArray[np.float64]
@@ -80,12 +113,34 @@ class Scatterers:
         return np.any(self.velocities_mps != 0, axis=1)
 
     def positions_at(self, t_s: ArrayLike) -> NDArray[np.float64]:
-        """(..., n, 3) positions at the given time(s) [s]."""
+        """(..., n, 3) positions at the given time(s) [s].
+
+        Parameters
+        ----------
+        t_s : float or (...) array
+            Times [s].
+
+        Returns
+        -------
+        (..., n, 3) array
+            World-frame positions [m] of the n scatterers at each time.
+        """
         dt = np.asarray(t_s, dtype=np.float64) - self.reference_time_s
         return self.positions_m + self.velocities_mps * dt[..., None, None]
 
     def subset(self, mask: ArrayLike) -> "Scatterers":
-        """The scatterers selected by a boolean mask or index array."""
+        """The scatterers selected by a boolean mask or index array.
+
+        Parameters
+        ----------
+        mask : (n,) bool array, int index array or slice
+            Which scatterers to keep.
+
+        Returns
+        -------
+        Scatterers
+            A new object with the same ``reference_time_s``; ``self`` is not changed.
+        """
         return Scatterers(
             self.positions_m[mask], self.amplitudes[mask], self.velocities_mps[mask], self.reference_time_s
         )
@@ -96,7 +151,9 @@ class CaseADraw:
     """One Monte Carlo trial: scatterers around the radar and its motion over the frame."""
 
     scatterers: Scatterers
+    """Point scatterers in the world frame (the radar frame at t = 0)."""
     motion: ConstantTwistMotion
+    """The radar's constant body twist from the world origin at t = 0."""
 
 
 def draw_case_a(
@@ -118,6 +175,39 @@ def draw_case_a(
     RCS uniform in dBsm with a uniform random phase. A share ``moving_fraction`` of them
     move along their line of sight with a speed uniform over ``moving_speed_mps``
     (case B). Motion: velocity components and the three angular rates uniform.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of every random draw (seed it for reproducible trials).
+    n_targets : int
+        Number of point scatterers (>= 0); 50 in case A, 500 in case B.
+    moving_fraction : float
+        Share of the scatterers that move, in [0, 1]; rounded to a whole number.
+    range_m : (float, float)
+        Interval of the ranges [m].
+    azimuth_deg, elevation_deg : (float, float)
+        Intervals of azimuth and elevation in the radar frame [deg].
+    rcs_dbsm : (float, float)
+        Interval of the RCS [dBsm].
+    velocity_mps : ((float, float), (float, float), (float, float))
+        Intervals of the radar's body velocity components vx, vy, vz [m/s].
+    angular_rate_deg_s : (float, float)
+        Interval of each of the pitch, roll and yaw rates [deg/s].
+    moving_speed_mps : (float, float)
+        Interval of the moving scatterers' speed along their line of sight, away from
+        the radar [m/s].
+
+    Returns
+    -------
+    CaseADraw
+        The scatterers and the radar's :class:`~radar_odom.motion.ConstantTwistMotion`
+        (angular velocity stored in [rad/s]).
+
+    Raises
+    ------
+    ConfigError
+        If ``n_targets`` is not a non-negative integer or ``moving_fraction`` is outside [0, 1].
 
     Notes
     -----

@@ -44,13 +44,30 @@ class PoseSource(Protocol):
     """Anything that gives radar-to-world poses at given times (e.g. a motion or trajectory)."""
 
     def poses(self, times_s: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(n, 4, 4) poses at the times [s]."""
+        """(n, 4, 4) poses at the times [s].
+
+        Parameters
+        ----------
+        times_s : (n,) array
+            Times [s].
+
+        Returns
+        -------
+        (n, 4, 4) array
+            Radar-to-world homogeneous poses, translation [m].
+        """
         ...
 
 
 @dataclass(frozen=True)
 class SimulationConfig:
-    """Settings of :func:`simulate_frame`."""
+    """Settings of :func:`simulate_frame`.
+
+    Raises
+    ------
+    ConfigError
+        If a field is out of its range (named in the message).
+    """
 
     snr_db: float | None = 20.0
     """Per-sample SNR [dB]: mean scatterer power ``mean |a|^2`` over the complex noise
@@ -81,7 +98,21 @@ class SimulationConfig:
 
 
 def noise_variance(amplitudes: NDArray[np.complex128], snr_db: float) -> float:
-    """Complex noise variance ``E|n|^2`` for a per-sample SNR: ``mean |a|^2 / 10^(snr/10)``."""
+    """Complex noise variance ``E|n|^2`` for a per-sample SNR: ``mean |a|^2 / 10^(snr/10)``.
+
+    Parameters
+    ----------
+    amplitudes : (n,) complex array
+        Scatterer amplitudes (linear); with none, the signal power is taken as 1.
+    snr_db : float
+        Per-sample SNR [dB], before any FFT gain.
+
+    Returns
+    -------
+    float
+        Variance of the complex noise of one ADC sample (half of it in each of I and Q), in
+        the squared unit of ``amplitudes``.
+    """
     power = float(np.mean(np.abs(amplitudes) ** 2)) if amplitudes.size else 1.0
     return power / 10.0 ** (snr_db / 10.0)
 
@@ -138,6 +169,24 @@ def simulate_frame(
     -------
     Frame
         With ``cube`` of shape (n_virtual, n_chirps, n_samples), complex64.
+
+    Raises
+    ------
+    ConfigError
+        If ``scatterers`` is not :class:`~radar_odom.scene.Scatterers` or ``motion`` has no
+        ``poses`` method.
+
+    Notes
+    -----
+    The cube is the sum over scatterers (Eq. 12) of exact dechirped echoes computed from
+    the round-trip path of every scatterer, chirp and virtual channel (module docstring),
+    not of the linearised model of Eq. 7 and 11; complex white Gaussian noise of variance
+    :func:`noise_variance` is added. With ``radar.beat_sign == +1`` the cube is conjugated.
+
+    References
+    ----------
+    .. [1] Yuan et al., "3-D Ego-Motion Estimation Using Multi-Channel FMCW Radar", IEEE
+       Trans. Radar Systems, 2023, Eq. 11-12; METHOD.md section 2.
     """
     radar = radar or RadarConfig()
     array = array or ArrayGeometry.ura(radar=radar)

@@ -128,7 +128,12 @@ class AngleEstimates:
     """Azimuth and elevation of k cells, with the Eq. 24 cost at the solution.
 
     Cells whose reference value ``Z_0`` is zero or whose values are not all finite hold NaN
-    in every field. The arrays are stored read-only.
+    in every field. The arrays are stored read-only; ``len()`` is k.
+
+    Raises
+    ------
+    DataFormatError
+        If a field is not 1-D or the fields differ in length.
     """
 
     azimuth_rad: NDArray[np.float64]
@@ -200,6 +205,12 @@ def steering_vectors(
     -------
     (..., n_virtual) complex128 array
         ``exp(j (2 pi / lambda) u . (pos_p - pos_0))``; element 0 is exactly 1.
+
+    Raises
+    ------
+    ConfigError
+        If ``array`` is not an :class:`~radar_odom.array.ArrayGeometry`, ``wavelength_m`` is
+        not positive and finite, or ``directions`` does not end in an axis of length 3.
     """
     _check_array(array, wavelength_m)
     u = np.asarray(directions, dtype=np.float64)

@@ -118,7 +118,13 @@ class Detections:
     """Cells declared targets by a CFAR detector, sorted by decreasing power.
 
     All fields have the same length ``k`` (``len(detections)``); the arrays are stored
-    read-only.
+    read-only. In the paper's terms each detection is a cell (m_k, n_k), one "synthetic
+    target" that may hold several scatterers (Eq. 15).
+
+    Raises
+    ------
+    DataFormatError
+        If a field is not 1-D or the fields differ in length.
     """
 
     range_bins: NDArray[np.int64]
@@ -158,7 +164,18 @@ class Detections:
             object.__setattr__(self, name, arr)
 
     def subset(self, mask: ArrayLike) -> "Detections":
-        """The detections selected by a boolean mask or index array, in the same order."""
+        """The detections selected by a boolean mask or index array, in the same order.
+
+        Parameters
+        ----------
+        mask : (k,) bool array, int index array or slice
+            Which detections to keep (an index array may also reorder them).
+
+        Returns
+        -------
+        Detections
+            A new object; ``self`` is not changed.
+        """
         return Detections(
             range_bins=self.range_bins[mask],
             doppler_bins=self.doppler_bins[mask],
@@ -194,6 +211,12 @@ def cfar_threshold_factor(
         Factor alpha such that ``power > alpha * mean(training)`` has probability
         ``false_alarm_probability`` for a noise-only cell; same shape as ``n_training``
         (a Python float for a scalar).
+
+    Raises
+    ------
+    ConfigError
+        If ``false_alarm_probability`` is not in (0, 1), ``n_integrated`` is not a positive
+        integer, or ``n_training`` holds non-integers or values below 1.
 
     Notes
     -----

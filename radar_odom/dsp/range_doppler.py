@@ -73,6 +73,11 @@ def range_doppler_spectra(
         ``Z[p, m, n]``: channel p, range bin m, Doppler bin n (unshifted: bins at or above
         ``length / 2`` are negative velocities).
 
+    Raises
+    ------
+    ConfigError
+        If the cube is not 3-D, the group does not fit in its chirps, or ``window`` is unknown.
+
     Notes
     -----
     With the Eq. 11 convention (beat sign -1) the spectrum is
@@ -104,18 +109,63 @@ def range_doppler_spectra(
 
 
 def signed_doppler_bins(length: int) -> NDArray[np.int64]:
-    """Signed Doppler bin of each unshifted index: 0..N/2-1, then -N/2..-1."""
+    """Signed Doppler bin of each unshifted index: 0..N/2-1, then -N/2..-1.
+
+    Parameters
+    ----------
+    length : int
+        DFT length N (chirps in the group).
+
+    Returns
+    -------
+    (length,) int array
+        Signed bin of unshifted index i: ``i`` for ``i < (N + 1) // 2``, else ``i - N``
+        (for odd N the positive side holds one bin more).
+    """
     idx = np.arange(length)
     return np.where(idx < (length + 1) // 2, idx, idx - length)
 
 
 def doppler_bin_to_velocity(bins: ArrayLike, radar: RadarConfig, length: int) -> NDArray[np.float64]:
-    """Radial velocity [m/s] of (fractional, signed) Doppler bins of a ``length``-chirp group."""
+    """Radial velocity [m/s] of (fractional, signed) Doppler bins of a ``length``-chirp group.
+
+    Parameters
+    ----------
+    bins : float or array, any shape
+        Signed Doppler bins (see :func:`signed_doppler_bins`), integer or fractional.
+    radar : RadarConfig
+        Gives the wavelength and PRI.
+    length : int
+        Chirps in the group (the slow-time DFT length N).
+
+    Returns
+    -------
+    float array, shape of ``bins``
+        ``bins * lambda / (2 N T)`` [m/s], positive when the range grows.
+
+    Raises
+    ------
+    ConfigError
+        If ``length`` is not a positive integer.
+    """
     return np.asarray(bins, dtype=np.float64) * radar.velocity_resolution_mps(int(length))
 
 
 def range_bin_to_range(bins: ArrayLike, radar: RadarConfig) -> NDArray[np.float64]:
-    """Range [m] of (fractional) range bins."""
+    """Range [m] of (fractional) range bins.
+
+    Parameters
+    ----------
+    bins : float or array, any shape
+        Range bins, integer or fractional.
+    radar : RadarConfig
+        Gives the range resolution c / (2 B).
+
+    Returns
+    -------
+    float array, shape of ``bins``
+        ``bins * c / (2 B)`` [m].
+    """
     return np.asarray(bins, dtype=np.float64) * radar.range_resolution_m
 
 
@@ -127,11 +177,30 @@ def range_profiles(
     The first half of :func:`range_doppler_spectra`: with it, the spectra at a few cells
     cost a slow-time DFT each (:func:`cells_at`) instead of a 2-D FFT per channel.
 
+    Parameters
+    ----------
+    cube : (n_virtual, n_chirps, n_samples) complex array
+        Raw frame.
+    radar : RadarConfig
+        Gives the beat sign.
+    start : int
+        First chirp of the group (u in the paper).
+    length : int, optional
+        Chirps in the group (N_l); default all chirps from ``start``.
+    window : {"none", "hann", "hamming", "blackman"}
+        Fast-time window (the slow-time one is applied by :func:`cells_at`,
+        :func:`reference_spectrum` or :func:`interpolate_peaks`).
+
     Returns
     -------
     (n_virtual, length, n_samples) complex64 array
         ``sum_b z[p, l, b] exp(+j 2 pi m b / N_b)`` for range bin m (beat sign -1;
         conjugate-convention data is conjugated first).
+
+    Raises
+    ------
+    ConfigError
+        If the cube is not 3-D, the group does not fit in its chirps, or ``window`` is unknown.
     """
     import scipy.fft
 
@@ -161,7 +230,28 @@ def range_profiles(
 def reference_spectrum(
     profiles: NDArray[np.complexfloating], channel: int = 0, window: WindowName = "none"
 ) -> NDArray[np.complex64]:
-    """(n_samples, length) range-Doppler spectrum of one channel from its range profiles."""
+    """(n_samples, length) range-Doppler spectrum of one channel from its range profiles.
+
+    Parameters
+    ----------
+    profiles : (n_virtual, length, n_samples) complex array
+        From :func:`range_profiles`.
+    channel : int
+        Virtual channel (index into the first axis); 0 is the reference element (0, 0).
+    window : {"none", "hann", "hamming", "blackman"}
+        Slow-time window.
+
+    Returns
+    -------
+    (n_samples, length) complex array
+        ``Z[m, n]`` of that channel (Eq. 13), range bin m, unshifted Doppler bin n, as one
+        channel of :func:`range_doppler_spectra`.
+
+    Raises
+    ------
+    ConfigError
+        If ``window`` is unknown.
+    """
     import scipy.fft
 
     data = profiles[channel]
@@ -222,6 +312,17 @@ def interpolate_peaks(
     Hann: ``delta = 2 Re(sum_p conj(X0)(X-1 - X+1)) / Re(sum_p conj(X0)(2 X0 - X-1 - X+1))``
     (exact for a periodic Hann window and one tone). Other windows: a parabola through the
     log magnitudes.
+
+    Parameters
+    ----------
+    profiles : (n_virtual, length, n_samples) complex array
+        From :func:`range_profiles` (with its fast-time window).
+    range_bins : (k,) int array
+        Range bins of the detected cells.
+    doppler_bins : (k,) int array
+        Doppler bins of the detected cells, unshifted (wrapped modulo ``length``).
+    window : {"none", "hann", "hamming", "blackman"}
+        The window used in both fast and slow time; it selects the estimator.
 
     Returns
     -------
@@ -288,10 +389,11 @@ def effective_carrier_hz(radar: RadarConfig, range_m: ArrayLike, window: WindowN
     Parameters
     ----------
     radar : RadarConfig
+        Gives the start frequency, slope, sampling rate and samples per chirp.
     range_m : array
         Ranges of the cells [m].
     window : str
-        The fast-time window used.
+        The fast-time window used ("none" or any periodic window).
 
     Returns
     -------

@@ -30,7 +30,13 @@ __all__ = ["ModifiedDoaConfig", "ModifiedDoaEstimator"]
 
 @dataclass(frozen=True)
 class ModifiedDoaConfig:
-    """Settings of :class:`ModifiedDoaEstimator`."""
+    """Settings of :class:`ModifiedDoaEstimator`.
+
+    Raises
+    ------
+    ConfigError
+        If ``proposed`` or ``ransac`` has the wrong type.
+    """
 
     proposed: YuanConfig = field(default_factory=YuanConfig)
     """The proposed estimator's settings, of which the chirp groups (``group_length``,
@@ -59,8 +65,14 @@ class ModifiedDoaEstimator:
     Parameters
     ----------
     config : ModifiedDoaConfig, optional
+        Settings; default :class:`ModifiedDoaConfig()`.
     **options
         Fields of :class:`ModifiedDoaConfig`, as an alternative to ``config``.
+
+    Raises
+    ------
+    ConfigError
+        If both ``config`` and ``options`` are given or an option is invalid.
     """
 
     name: ClassVar[str]
@@ -70,7 +82,28 @@ class ModifiedDoaEstimator:
         self.config = build_config("ModifiedDoaEstimator", ModifiedDoaConfig, config, options)
 
     def process_frame(self, frame: Frame) -> EgoMotion:
-        """Estimate v over one frame; invalid (not an exception) when it cannot."""
+        """Estimate v over one frame; invalid (not an exception) when it cannot.
+
+        Parameters
+        ----------
+        frame : Frame
+            Raw cube with its radar and array.
+
+        Returns
+        -------
+        EgoMotion
+            (vx, vy, vz) [m/s] at the midpoint between the two groups' centres, fitted to
+            ``v_r = -u . v`` over the cells' effective directions and sub-bin Doppler radial
+            velocities (mean of the two groups); angular velocity 0 with variance
+            :data:`~radar_odom.egomotion.kellner.UNOBSERVED_VARIANCE`.
+
+        Raises
+        ------
+        DataFormatError
+            If ``frame`` is not a :class:`~radar_odom.frame.Frame`.
+        ConfigError
+            If the chirp groups of ``proposed`` do not fit in the frame.
+        """
         if not isinstance(frame, Frame):
             raise DataFormatError(f"ModifiedDoaEstimator: expected a Frame, got {type(frame).__name__}")
         prop, radar = self.config.proposed, frame.radar
@@ -105,7 +138,26 @@ class ModifiedDoaEstimator:
         return partial_ego_motion(t_mid, fit.x, fit.covariance, (0, 1, 2), len(cells), self.name, diagnostics)
 
     def process_point_cloud(self, cloud: PointCloud) -> EgoMotion:
-        """For a point cloud (angles and Doppler already measured) the method is Kellner's 3-D fit."""
+        """For a point cloud (angles and Doppler already measured) the method is Kellner's 3-D fit.
+
+        Parameters
+        ----------
+        cloud : PointCloud
+            k detections with angles [rad] and radial velocity [m/s].
+
+        Returns
+        -------
+        EgoMotion
+            As :func:`~radar_odom.egomotion.kellner.fit_point_cloud` with the 3-D model and
+            ``proposed.min_detections`` as the minimum number of points.
+
+        Raises
+        ------
+        DataFormatError
+            If ``cloud`` is not a :class:`~radar_odom.egomotion.pointcloud.PointCloud`.
+        ConfigError
+            If the inlier threshold cannot be derived from the cloud.
+        """
         return fit_point_cloud(
             cloud, "3d", self.config.ransac, self.config.proposed.min_detections, self.name
         )

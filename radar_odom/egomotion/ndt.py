@@ -76,7 +76,14 @@ _CHUNK = 1024
 
 @dataclass(frozen=True)
 class NdtConfig:
-    """Settings of :func:`ndt_register` and :class:`NdtEstimator`."""
+    """Settings of :func:`ndt_register` and :class:`NdtEstimator`.
+
+    Raises
+    ------
+    ConfigError
+        If ``point_cloud`` has the wrong type, a choice field an unknown value, a length is
+        not positive and finite, a ratio is outside (0, 1), or a count is below its minimum.
+    """
 
     point_cloud: PointCloudConfig = field(default_factory=PointCloudConfig)
     """How a raw frame becomes a point cloud (default all chirps of the frame)."""
@@ -234,6 +241,29 @@ def ndt_components(
     least ``max(min_points_per_cell, d + 1)`` points. Covariances (unbiased) are regularised:
     eigenvalues below ``min_eigenvalue_ratio`` times the largest, or below ``min_std_m^2``,
     are raised to that floor.
+
+    Parameters
+    ----------
+    points : (n, d) array
+        Reference scan positions [m], d = 2 or 3.
+    labels : (n,) int array or None
+        DBSCAN labels from :func:`clustered_points` (-1: noise, left out); None: all points
+        used, as one cluster.
+    config : NdtConfig, optional
+        ``components``, ``cell_size_m``, ``min_points_per_cell``, ``min_eigenvalue_ratio``
+        and ``min_std_m`` are used; default :class:`NdtConfig()`.
+
+    Returns
+    -------
+    means : (K, d) array
+        Mean of each distribution [m].
+    covariances : (K, d, d) array
+        Regularised covariance of each distribution [m^2]. K may be 0.
+
+    Raises
+    ------
+    DataFormatError
+        If ``points`` is not a finite (n, 2) or (n, 3) array or ``labels`` is not (n,).
     """
     cfg = config or NdtConfig()
     pts = _as_points("points", points)
@@ -348,12 +378,16 @@ def ndt_register(
     Returns
     -------
     NdtRegistration
+        Pose (4, 4), parameters [m, rad] and their covariance, point counts and score.
 
     Raises
     ------
     EstimationError
         Too few clustered points, no distributions, too few matched points, a solution more
         than ``max_translation_m`` from the initial guess, or a singular information matrix.
+    DataFormatError
+        ``reference`` or ``moving`` is not a finite (n, 2) or (n, 3) array, or their
+        dimensions differ.
 
     Notes
     -----
@@ -480,8 +514,14 @@ class NdtEstimator:
     Parameters
     ----------
     config : NdtConfig, optional
+        Settings; default :class:`NdtConfig()`.
     **options
         Fields of :class:`NdtConfig`, as an alternative to ``config``.
+
+    Raises
+    ------
+    ConfigError
+        If both ``config`` and ``options`` are given or an option is invalid.
     """
 
     name: ClassVar[str]
@@ -498,7 +538,28 @@ class NdtEstimator:
         self._last_twist = None
 
     def process_frame(self, frame: Frame) -> EgoMotion:
-        """Register this frame's point cloud against the previous frame's (see the class notes)."""
+        """Register this frame's point cloud against the previous frame's (see the class notes).
+
+        Parameters
+        ----------
+        frame : Frame
+            Raw cube with its radar and array; its point cloud becomes the reference of the
+            next call.
+
+        Returns
+        -------
+        EgoMotion
+            As :meth:`register_point_clouds` against the previous frame, at the midpoint of
+            the two clouds' times; without a previous frame, the chirp-group registration or
+            an invalid result (``single_frame``).
+
+        Raises
+        ------
+        DataFormatError
+            If ``frame`` is not a :class:`~radar_odom.frame.Frame`.
+        ConfigError
+            If the configured chirp group does not fit in the frame.
+        """
         if not isinstance(frame, Frame):
             raise DataFormatError(f"NdtEstimator: expected a Frame, got {type(frame).__name__}")
         cfg = self.config
@@ -521,7 +582,23 @@ class NdtEstimator:
         return EgoMotion.invalid(cloud.time_s, len(cloud), "no previous frame to register against", self.name)
 
     def process_point_cloud(self, cloud: PointCloud) -> EgoMotion:
-        """Register a user's point cloud against the previous one given (the first is invalid)."""
+        """Register a user's point cloud against the previous one given (the first is invalid).
+
+        Parameters
+        ----------
+        cloud : PointCloud
+            Detections of the scan, with a ``time_s`` later than the previous cloud's.
+
+        Returns
+        -------
+        EgoMotion
+            As :meth:`register_point_clouds`; invalid for the first cloud.
+
+        Raises
+        ------
+        DataFormatError
+            If ``cloud`` is not a :class:`~radar_odom.egomotion.pointcloud.PointCloud`.
+        """
         if not isinstance(cloud, PointCloud):
             raise DataFormatError(f"NdtEstimator: expected a PointCloud, got {type(cloud).__name__}")
         previous = self._previous
@@ -536,7 +613,23 @@ class NdtEstimator:
         return result
 
     def process_sequence(self, frames: Iterable[Frame]) -> list[EgoMotion]:
-        """One estimate per frame, from a clean state (the first frame as :meth:`process_frame` says)."""
+        """One estimate per frame, from a clean state (the first frame as :meth:`process_frame` says).
+
+        Parameters
+        ----------
+        frames : iterable of Frame
+            Consecutive frames, in time order.
+
+        Returns
+        -------
+        list of EgoMotion
+            One per frame; the estimator keeps the last frame's state afterwards.
+
+        Raises
+        ------
+        DataFormatError, ConfigError
+            As :meth:`process_frame`.
+        """
         self.reset()
         return [self.process_frame(f) for f in frames]
 
@@ -547,6 +640,24 @@ class NdtEstimator:
 
         ``initial_twist`` (6,) [m/s, rad/s] starts the registration at ``exp(twist dt)``
         (e.g. the previous estimate); identity by default.
+
+        Parameters
+        ----------
+        reference : PointCloud
+            Earlier scan.
+        moving : PointCloud
+            Later scan (``moving.time_s > reference.time_s``).
+        initial_twist : (6,) array, optional
+            Body twist (v [m/s], omega [rad/s]) for the starting guess.
+
+        Returns
+        -------
+        EgoMotion
+            At the midpoint of the two times: ``se3_log(pose) / dt`` with ``dt`` the time
+            between the clouds [s]; planar registration observes (vx, vy, wz), the others are
+            0 with variance :data:`~radar_odom.egomotion.kellner.UNOBSERVED_VARIANCE`;
+            covariance that of the registration over ``dt^2``. Invalid when the times do not
+            increase or the registration fails.
         """
         cfg, d = self.config, self.config.dimensions
         dt = moving.time_s - reference.time_s

@@ -41,6 +41,13 @@ class PointCloud:
     All per-point arrays have the same length k (``len(cloud)``) and are stored read-only
     copies. Build one from your own arrays with :meth:`from_arrays`, from a raw frame with
     :func:`point_cloud_from_frame`.
+
+    Raises
+    ------
+    DataFormatError
+        If the arrays are not 1-D of one length, range, angles or radial velocity are not
+        finite, ranges are negative, angles are out of range, ``time_s`` is not finite or
+        ``velocity_resolution_mps`` is not positive.
     """
 
     range_m: NDArray[np.float64]
@@ -155,6 +162,10 @@ class PointCloud:
         DataFormatError
             Arrays that are not 1-D of one length, not finite, negative ranges or angles out
             of range (degrees given as radians are caught when they exceed pi).
+
+        Returns
+        -------
+        PointCloud
         """
         k = np.shape(range_m)[0] if np.ndim(range_m) == 1 else 0  # other shapes fail in validation
 
@@ -187,7 +198,18 @@ class PointCloud:
         return self.directions * self.range_m[:, None]
 
     def subset(self, mask: ArrayLike) -> "PointCloud":
-        """The points selected by a boolean mask, an index array or a slice, in the same order."""
+        """The points selected by a boolean mask, an index array or a slice, in the same order.
+
+        Parameters
+        ----------
+        mask : (k,) bool array, int index array or slice
+            Which points to keep.
+
+        Returns
+        -------
+        PointCloud
+            A new cloud with the same ``time_s`` and ``velocity_resolution_mps``.
+        """
         sel = mask if isinstance(mask, slice) else np.asarray(mask)
         return PointCloud(
             self.range_m[sel],
@@ -203,7 +225,14 @@ class PointCloud:
 
 @dataclass(frozen=True)
 class PointCloudConfig:
-    """Settings of :func:`point_cloud_from_frame`."""
+    """Settings of :func:`point_cloud_from_frame`.
+
+    Raises
+    ------
+    ConfigError
+        If ``cells`` is not a :class:`~radar_odom.egomotion.yuan.CellConfig`, ``first_chirp``
+        is negative or ``n_chirps`` is below 2.
+    """
 
     cells: CellConfig = field(default_factory=lambda: CellConfig(min_detections=0))
     """Detection and angle settings: the proposed estimator's (:class:`~radar_odom.egomotion.yuan.CellConfig`
@@ -230,7 +259,23 @@ class PointCloudConfig:
             raise ConfigError(f"PointCloudConfig.n_chirps must be an integer >= 2 or None, got {n!r}")
 
     def group(self, n_frame_chirps: int) -> tuple[int, int]:
-        """(first chirp, chirps) of the group in a frame of ``n_frame_chirps``; raises if it does not fit."""
+        """(first chirp, chirps) of the group in a frame of ``n_frame_chirps``; raises if it does not fit.
+
+        Parameters
+        ----------
+        n_frame_chirps : int
+            Chirps per frame.
+
+        Returns
+        -------
+        (int, int)
+            ``(first_chirp, length)``, length ``n_chirps`` or, when None, the rest of the frame.
+
+        Raises
+        ------
+        ConfigError
+            If fewer than 2 chirps are left or the group runs past the frame.
+        """
         length = n_frame_chirps - self.first_chirp if self.n_chirps is None else self.n_chirps
         if length < 2 or self.first_chirp + length > n_frame_chirps:
             raise ConfigError(
@@ -240,7 +285,20 @@ class PointCloudConfig:
         return self.first_chirp, length
 
     def with_group(self, first_chirp: int, n_chirps: int | None) -> "PointCloudConfig":
-        """The same settings for another chirp group."""
+        """The same settings for another chirp group.
+
+        Parameters
+        ----------
+        first_chirp : int
+            First chirp of the group.
+        n_chirps : int or None
+            Chirps in the group; None: to the end of the frame.
+
+        Returns
+        -------
+        PointCloudConfig
+            A new config (``self`` is not changed); validated as on creation.
+        """
         return replace(self, first_chirp=first_chirp, n_chirps=n_chirps)
 
 
@@ -267,7 +325,9 @@ def point_cloud_from_frame(frame: Frame, config: PointCloudConfig | None = None)
     CellExtractionError
         Fewer than 3 live channels or non-finite samples (an :class:`~radar_odom.errors.EstimationError`).
     ConfigError
-        A group that does not fit in the frame.
+        A group that does not fit in the frame, or ``config`` is not a :class:`PointCloudConfig`.
+    DataFormatError
+        ``frame`` is not a :class:`~radar_odom.frame.Frame`.
     """
     if not isinstance(frame, Frame):
         raise DataFormatError(f"point_cloud_from_frame: expected a Frame, got {type(frame).__name__}")

@@ -25,7 +25,11 @@ _MAD_TO_SIGMA = 1.4826
 
 @dataclass(frozen=True, eq=False)
 class RobustFit:
-    """Result of :func:`robust_linear_fit`."""
+    """Result of :func:`robust_linear_fit` (and :func:`plain_linear_fit`).
+
+    Units follow the fitted quantity: for a velocity fit ``x`` is in [m/s], ``covariance``
+    in [(m/s)^2], ``sigma`` and ``residuals`` in the unit of ``y``.
+    """
 
     x: NDArray[np.float64]
     """(p,) estimate."""
@@ -42,7 +46,22 @@ class RobustFit:
 
 
 def least_squares(a: NDArray[np.float64], y: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Least squares over stacked blocks: a (k, r, p), y (k, r) -> (x, A^T A)."""
+    """Least squares over stacked blocks: a (k, r, p), y (k, r) -> (x, A^T A).
+
+    Parameters
+    ----------
+    a : (k, r, p) array
+        Design blocks ``A_k``, one per cell (r equations each).
+    y : (k, r) array
+        Measurements ``y_k``.
+
+    Returns
+    -------
+    x : (p,) array
+        Minimiser of ``sum_k |A_k x - y_k|^2`` (minimum-norm when rank-deficient).
+    normal : (p, p) array
+        ``A^T A`` of the stacked design.
+    """
     p = a.shape[-1]
     flat_a = a.reshape(-1, p)
     normal = flat_a.T @ flat_a
@@ -89,6 +108,13 @@ def robust_linear_fit(
         Final inliers: residual norm below the chi quantile (with ``dof_per_cell`` degrees)
         of the same probability as ``inlier_sigmas`` standard deviations of one Gaussian, in
         units of a robust scale (the inliers' median residual over the chi median).
+
+    Returns
+    -------
+    RobustFit
+        Least-squares estimate over the final inliers, its covariance
+        ``sigma^2 (A^T A)^-1`` with ``sigma^2 = sum r^2 / (dof_per_cell n_in - p)``, the
+        inlier mask and every cell's residual norm.
 
     Raises
     ------
@@ -155,7 +181,28 @@ def robust_linear_fit(
 
 
 def plain_linear_fit(a: NDArray[np.float64], y: NDArray[np.float64], *, dof_per_cell: float) -> RobustFit:
-    """Least squares over all cells (no outlier rejection), in the form of :class:`RobustFit`."""
+    """Least squares over all cells (no outlier rejection), in the form of :class:`RobustFit`.
+
+    Parameters
+    ----------
+    a : (k, r, p) array
+        Design blocks, one per cell.
+    y : (k, r) array
+        Measurements.
+    dof_per_cell : float
+        Independent equations per cell, for the residual variance
+        ``sigma^2 = sum r^2 / (dof_per_cell k - p)``.
+
+    Returns
+    -------
+    RobustFit
+        Every cell an inlier.
+
+    Raises
+    ------
+    EstimationError
+        If ``A^T A`` is singular (the cells do not determine the solution).
+    """
     k, _, p = a.shape
     x, normal = least_squares(a, y)
     resid = _residual_norms(a, y, x)

@@ -20,12 +20,15 @@ def kabsch(
     Parameters
     ----------
     points0, points1 : (k, 3) arrays
-        Corresponding points.
+        Corresponding points [m] (any common unit).
     weights : (k,) array, optional
+        Non-negative weight of each pair (normalised internally); default all equal.
 
     Returns
     -------
-    (3, 3) rotation matrix with det +1.
+    (3, 3) array
+        Rotation matrix with det +1: centroids, covariance ``H``, SVD ``H = U S V^T``,
+        ``R = V diag(1, 1, d) U^T`` with ``d = sign det(V U^T)`` (METHOD.md section 3, step 5).
     """
     w = np.ones(points0.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)
     w = w / np.sum(w)
@@ -43,6 +46,18 @@ def kabsch_rates(points0: NDArray[np.float64], points1: NDArray[np.float64], dt_
     Points of a static scene in the radar frame obey ``p1 = dR^T p0 + t`` with dR the radar's
     rotation over ``dt_s``; Kabsch gives ``dR^T``, its Euler angles (Eq. 29) over ``dt_s``
     give the rates (Eq. 30).
+
+    Parameters
+    ----------
+    points0, points1 : (k, 3) arrays
+        The same static points in the radar frame at the two times (Eq. 28) [m].
+    dt_s : float
+        Time between the two point sets, ``T (u1 - u0)`` [s].
+
+    Returns
+    -------
+    (3,) array
+        ``(w_x, w_y, w_z)`` = (pitch, roll, yaw) rates [rad/s] (Eq. 30).
     """
     r_points = kabsch(points0, points1)
     return rotation_to_euler(r_points.T) / dt_s
@@ -61,14 +76,25 @@ def direction_rate_system(
     ``u = s / R`` turns as ``du/dt = -P v / R - omega x u`` with ``P = I - u u^T``: given v
     (from the phase differences) each cell's direction change gives two equations in omega.
 
+    Parameters
+    ----------
+    u0, u1 : (k, 3) arrays
+        Unit directions of the cells at the two groups.
+    ranges_m : (k,) array
+        Ranges R of the cells [m].
+    velocity_mps : (3,) array
+        Radar velocity v in the radar frame [m/s].
+    dt_s : float
+        Time between the two groups, ``T (u1 - u0)`` [s].
+
     Returns
     -------
     a : (k, 3, 3) array
-        ``[u]_x`` at the mean direction.
+        ``[u]_x`` at the mean direction (dimensionless).
     y : (k, 3) array
-        ``(u1 - u0) / dt + P v / R``.
+        ``(u1 - u0) / dt + P v / R`` [rad/s]; ``a @ omega = y`` for a static cell.
     dy_dv : (k, 3, 3) array
-        ``P / R``, the derivative of y with respect to v.
+        ``P / R``, the derivative of y with respect to v [1/m].
     """
     mid = u0 + u1
     mid /= np.linalg.norm(mid, axis=1, keepdims=True)
@@ -79,7 +105,19 @@ def direction_rate_system(
 
 
 def skew(w: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(k, 3, 3) skew matrices ``[w_k]_x`` of (k, 3) vectors."""
+    """(k, 3, 3) skew matrices ``[w_k]_x`` of (k, 3) vectors.
+
+    Parameters
+    ----------
+    w : (..., 3) array
+        Vectors (any unit).
+
+    Returns
+    -------
+    (..., 3, 3) array
+        ``[w]_x`` with ``[w]_x @ x == cross(w, x)``, in the unit of ``w``; the vectorised
+        form of :func:`radar_odom.motion.hat`.
+    """
     out = np.zeros(w.shape[:-1] + (3, 3))
     out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
     out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]

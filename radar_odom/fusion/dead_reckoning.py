@@ -23,9 +23,15 @@ class DeadReckoning:
     ----------
     initial_pose : (4, 4) body pose at the first boundary; identity when None.
     config : FusionConfig; only ``initial_pose_std`` is used.
+
+    Raises
+    ------
+    ConfigError
+        If ``initial_pose`` is not a rigid transform.
     """
 
     name: ClassVar[str]
+    """Registered name, ``"dead-reckoning"``."""
 
     def __init__(self, initial_pose: ArrayLike | None = None, config: FusionConfig | None = None) -> None:
         self.config = config or FusionConfig()
@@ -35,7 +41,15 @@ class DeadReckoning:
         self._bridged = [False]
 
     def add(self, step: RadarStep) -> None:
-        """Integrate one interval."""
+        """Integrate one interval.
+
+        Parameters
+        ----------
+        step : RadarStep
+            Body twist [m/s, rad/s] over ``[t_start_s, t_end_s]`` and its covariance; the
+            pose becomes ``T exp(xi dt)`` and its covariance is propagated with
+            :func:`~radar_odom.fusion.base.propagate_pose_covariance`.
+        """
         if not self._times:
             self._times.append(step.t_start_s)
         self._poses.append(self._poses[-1] @ se3_exp(step.twist * step.dt_s))
@@ -44,6 +58,12 @@ class DeadReckoning:
         self._bridged.append(not step.measured)
 
     def trajectory(self) -> Trajectory:
-        """The integrated trajectory with its propagated covariances."""
+        """The integrated trajectory with its propagated covariances.
+
+        Returns
+        -------
+        Trajectory
+            ``n_steps + 1`` poses at the step boundaries (one pose at time 0 before any step).
+        """
         times = self._times or [0.0]
         return Trajectory(np.array(times), np.array(self._poses), np.array(self._covs), self.name, np.array(self._bridged))

@@ -52,7 +52,20 @@ _INITIAL_TWIST_VARIANCE = 1e4
 
 
 def ekf_transition_jacobian(twist: ArrayLike, dt_s: float) -> NDArray[np.float64]:
-    """(12, 12) Jacobian ``F`` of the error-state prediction over ``dt_s`` (see the module notes)."""
+    """(12, 12) Jacobian ``F`` of the error-state prediction over ``dt_s`` (see the module notes).
+
+    Parameters
+    ----------
+    twist : (6,) array
+        Body twist xi (v [m/s], omega [rad/s]).
+    dt_s : float
+        Prediction interval [s].
+
+    Returns
+    -------
+    (12, 12) array
+        ``[[Ad(exp(-xi dt)), J_r(xi dt) dt], [0, I]]``.
+    """
     xi = np.asarray(twist, dtype=np.float64)
     f = np.eye(STATE_DIM)
     f[:6, :6] = adjoint(se3_exp(-xi * dt_s))
@@ -61,12 +74,34 @@ def ekf_transition_jacobian(twist: ArrayLike, dt_s: float) -> NDArray[np.float64
 
 
 def ekf_measurement(x: ArrayLike) -> NDArray[np.float64]:
-    """(6,) predicted measurement ``h(x) = xi`` of a 12-vector state."""
+    """(6,) predicted measurement ``h(x) = xi`` of a 12-vector state.
+
+    Parameters
+    ----------
+    x : (12,) or (12, 1) array
+        State ``(delta, xi)``.
+
+    Returns
+    -------
+    (6,) array
+        The twist part ``xi`` [m/s, rad/s] (a copy).
+    """
     return np.asarray(x, dtype=np.float64).reshape(-1)[6:].copy()
 
 
 def ekf_measurement_jacobian(x: ArrayLike) -> NDArray[np.float64]:
-    """(6, 12) Jacobian ``H = [0, I]`` of :func:`ekf_measurement`."""
+    """(6, 12) Jacobian ``H = [0, I]`` of :func:`ekf_measurement`.
+
+    Parameters
+    ----------
+    x : (12,) or (12, 1) array
+        State (unused: the measurement is linear).
+
+    Returns
+    -------
+    (6, 12) array
+        ``[0, I]``.
+    """
     h = np.zeros((MEAS_DIM, STATE_DIM))
     h[:, 6:] = np.eye(MEAS_DIM)
     return h
@@ -87,6 +122,11 @@ class TwistEkf:
     initial_pose : (4, 4) body pose at the start.
     initial_pose_std : prior standard deviation of the pose perturbation [m, rad].
     twist_psd : (6,) power spectral density of the twist random walk [SI^2 / s].
+
+    Raises
+    ------
+    ConfigError
+        If ``twist_psd`` is not 6 positive values or ``initial_pose`` is not a rigid transform.
     """
 
     def __init__(self, initial_pose: ArrayLike, initial_pose_std: float, twist_psd: ArrayLike) -> None:
@@ -106,16 +146,22 @@ class TwistEkf:
 
     @property
     def twist(self) -> NDArray[np.float64]:
-        """(6,) current body twist estimate (v, omega)."""
+        """(6,) current body twist estimate (v [m/s], omega [rad/s])."""
         return self._kf.x[6:, 0].copy()
 
     @property
     def covariance(self) -> NDArray[np.float64]:
-        """(12, 12) covariance of (pose perturbation, twist)."""
+        """(12, 12) covariance of (pose perturbation [m, rad], twist [m/s, rad/s])."""
         return np.array(self._kf.P, dtype=np.float64)
 
     def predict(self, dt_s: float) -> None:
-        """Move the pose with the current twist over ``dt_s`` [s] and grow the covariance."""
+        """Move the pose with the current twist over ``dt_s`` [s] and grow the covariance.
+
+        Parameters
+        ----------
+        dt_s : float
+            Prediction interval [s]; the twist's process noise is ``diag(twist_psd) dt_s``.
+        """
         xi = self.twist
         self._kf.F = ekf_transition_jacobian(xi, dt_s)
         q = np.zeros((STATE_DIM, STATE_DIM))
@@ -125,7 +171,15 @@ class TwistEkf:
         self._pose = self._pose @ se3_exp(xi * dt_s)
 
     def update(self, twist: ArrayLike, covariance: ArrayLike) -> None:
-        """Correct with a measured body twist (6,) and its covariance (6, 6)."""
+        """Correct with a measured body twist (6,) and its covariance (6, 6).
+
+        Parameters
+        ----------
+        twist : (6,) array
+            Measured body twist (v [m/s], omega [rad/s]).
+        covariance : (6, 6) array
+            Its covariance [(m/s)^2, (rad/s)^2].
+        """
         z = np.asarray(twist, dtype=np.float64).reshape(MEAS_DIM, 1)
         self._kf.update(z, ekf_measurement_jacobian, lambda x: ekf_measurement(x).reshape(MEAS_DIM, 1),
                         R=np.asarray(covariance, dtype=np.float64))
@@ -140,9 +194,22 @@ class EkfBackend:
 
     Bridged steps (invalid estimates) are fed with their inflated covariance, so the filter
     coasts at nearly constant velocity through them.
+
+    Parameters
+    ----------
+    initial_pose : (4, 4) array, optional
+        Body pose at the first boundary; identity when None.
+    config : FusionConfig, optional
+        ``initial_pose_std`` and the twist random-walk densities are used.
+
+    Raises
+    ------
+    ConfigError
+        If ``initial_pose`` is not a rigid transform.
     """
 
     name: ClassVar[str]
+    """Registered name, ``"ekf"``."""
 
     def __init__(self, initial_pose: ArrayLike | None = None, config: FusionConfig | None = None) -> None:
         self.config = config or FusionConfig()
@@ -154,7 +221,14 @@ class EkfBackend:
         self._bridged = [False]
 
     def add(self, step: RadarStep) -> None:
-        """One filter cycle for the interval."""
+        """One filter cycle for the interval.
+
+        Parameters
+        ----------
+        step : RadarStep
+            Its twist [m/s, rad/s] and covariance update the filter, which then predicts over
+            ``step.dt_s`` [s].
+        """
         if not self._times:
             self._times.append(step.t_start_s)
         self.filter.update(step.twist, step.covariance)
@@ -165,6 +239,12 @@ class EkfBackend:
         self._bridged.append(not step.measured)
 
     def trajectory(self) -> Trajectory:
-        """Filtered poses at the boundaries with their marginal covariances."""
+        """Filtered poses at the boundaries with their marginal covariances.
+
+        Returns
+        -------
+        Trajectory
+            ``n_steps + 1`` poses with their (6, 6) pose covariances.
+        """
         times = self._times or [0.0]
         return Trajectory(np.array(times), np.array(self._poses), np.array(self._covs), self.name, np.array(self._bridged))

@@ -38,6 +38,12 @@ def smooth_drive(
     -------
     truth : PiecewiseTwistTrajectory of the body, starting at the first boundary ``tau_0 = 0``.
     estimate_times_s : (n_updates,) times of the radar estimates (update midpoints) [s].
+
+    Raises
+    ------
+    ConfigError
+        If ``n_updates < 2``, ``rate_hz <= 0``, ``substeps < 1`` or ``pose0`` is not a rigid
+        transform.
     """
     if n_updates < 2 or rate_hz <= 0 or substeps < 1:
         raise ConfigError(f"smooth_drive: expected n_updates >= 2, rate_hz > 0, substeps >= 1, got {n_updates}, {rate_hz}, {substeps}")
@@ -83,6 +89,20 @@ def simulate_estimates(
     extrinsics : (4, 4) radar pose in the body frame ``T_br``; identity when None.
     invalid : indices of updates reported invalid.
     outliers : indices whose noise is ``outlier_scale`` times larger than reported.
+    outlier_scale : factor on the noise of the ``outliers``.
+
+    Returns
+    -------
+    list of EgoMotion
+        One per time, radar-frame twist [m/s, rad/s] with covariance ``diag(noise_std^2)``;
+        method ``"synthetic"``.
+
+    Raises
+    ------
+    ConfigError
+        If ``noise_std`` is not 6 non-negative values or ``extrinsics`` is not a rigid transform.
+    DataFormatError
+        If the times are not at least two, finite and strictly increasing.
     """
     times = np.asarray(estimate_times_s, dtype=np.float64)
     std = np.asarray(noise_std, dtype=np.float64)
@@ -127,7 +147,14 @@ def seeded_drive() -> tuple[PiecewiseTwistTrajectory, NDArray[np.float64], NDArr
 
     Returns
     -------
-    truth, times_s, truth_poses (n + 1, 4, 4), imu
+    truth : PiecewiseTwistTrajectory
+        The body's ground truth.
+    times_s : (300,) array
+        Estimate times [s].
+    truth_poses : (301, 4, 4) array
+        True body-to-world poses at the update boundaries.
+    imu : ImuMeasurements
+        The simulated 200 Hz IMU.
     """
     from radar_odom.fusion.imu import simulate_imu
 

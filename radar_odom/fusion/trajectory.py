@@ -23,12 +23,20 @@ _TUM_COLUMNS = 8
 
 @dataclass(frozen=True, eq=False)
 class Trajectory:
-    """A body trajectory: poses (body to world) at increasing times."""
+    """A body trajectory: poses (body to world) at increasing times.
+
+    The arrays are stored read-only; ``len()`` is N.
+
+    Raises
+    ------
+    DataFormatError
+        If the times are not (N,) strictly increasing or the other arrays do not match N.
+    """
 
     times_s: NDArray[np.float64]
     """(N,) strictly increasing times [s]."""
     poses: NDArray[np.float64]
-    """(N, 4, 4) body-to-world poses."""
+    """(N, 4, 4) body-to-world poses (translation [m])."""
     covariances: NDArray[np.float64] | None = None
     """(N, 6, 6) covariance of each pose's body-frame right perturbation ``T exp(delta^)``,
     ``delta`` ordered (translation [m], rotation [rad]) like our twists; None when the back
@@ -78,7 +86,18 @@ class Trajectory:
         return self.poses[:, :3, :3]
 
     def to_tum(self, path: str | Path) -> Path:
-        """Write the trajectory in TUM format (``t x y z qx qy qz qw`` per line); returns the path."""
+        """Write the trajectory in TUM format (``t x y z qx qy qz qw`` per line); returns the path.
+
+        Parameters
+        ----------
+        path : str or Path
+            File to write (overwritten); a ``#`` header line names the columns.
+
+        Returns
+        -------
+        Path
+            The path written. Covariances and ``bridged`` are not stored.
+        """
         path = Path(path)
         quat = Rotation.from_matrix(self.rotations).as_quat()  # (x, y, z, w), scalar last as TUM
         table = np.column_stack([self.times_s, self.positions, quat])
@@ -87,7 +106,26 @@ class Trajectory:
 
     @classmethod
     def from_tum(cls, path: str | Path, backend: str = "") -> "Trajectory":
-        """Read a TUM-format file (lines starting with ``#`` are comments)."""
+        """Read a TUM-format file (lines starting with ``#`` are comments).
+
+        Parameters
+        ----------
+        path : str or Path
+            TUM file: time [s], position [m], quaternion (qx, qy, qz, qw) per line.
+        backend : str
+            Stored as :attr:`backend`.
+
+        Returns
+        -------
+        Trajectory
+            Without covariances.
+
+        Raises
+        ------
+        DataFormatError
+            If the file is not numeric, does not have 8 columns, holds non-unit quaternions
+            (tolerance 1e-3) or times that do not increase.
+        """
         path = Path(path)
         try:
             table = np.loadtxt(path, comments="#", ndmin=2)
@@ -119,6 +157,11 @@ def pose_errors(estimate: Trajectory, truth_poses: ArrayLike) -> tuple[NDArray[n
     -------
     position_error_m : (N,) ``|p_est - p_true|``.
     rotation_error_rad : (N,) angle of ``R_true^T R_est``.
+
+    Raises
+    ------
+    DataFormatError
+        If ``truth_poses`` does not have the shape of ``estimate.poses``.
     """
     truth = np.asarray(truth_poses, dtype=np.float64)
     if truth.shape != estimate.poses.shape:

@@ -99,6 +99,24 @@ def resolve_sequence_path(
     """The sequence folder for a path, or for a built-in scene's name (generated on first use).
 
     An existing path wins over a built-in name.
+
+    Parameters
+    ----------
+    path_or_name : str or path-like
+        A sequence folder (or any existing path, returned as it is) or a key of
+        :data:`BUILTIN_SCENES` (``"scene1"``, ``"scene2"``).
+    cache_dir : str or path-like, optional
+        Where built-in scenes are generated; default :func:`default_cache_dir`.
+
+    Returns
+    -------
+    Path
+        The existing path, or the built-in scene's sequence folder in the cache.
+
+    Raises
+    ------
+    DataFormatError
+        If the path does not exist and is not a built-in name, or the cache cannot be created.
     """
     path = Path(path_or_name).expanduser()
     if path.exists():
@@ -114,7 +132,25 @@ def resolve_sequence_path(
 def load_sequence(
     path_or_name: str | os.PathLike[str], cache_dir: str | os.PathLike[str] | None = None
 ) -> RadarScenesSequence:
-    """:func:`open_sequence` of a sequence folder or a built-in scene's name."""
+    """:func:`open_sequence` of a sequence folder or a built-in scene's name.
+
+    Parameters
+    ----------
+    path_or_name : str or path-like
+        As :func:`resolve_sequence_path`.
+    cache_dir : str or path-like, optional
+        Where built-in scenes are generated; default :func:`default_cache_dir`.
+
+    Returns
+    -------
+    RadarScenesSequence
+        Index, odometry and mountings in memory; detections read lazily.
+
+    Raises
+    ------
+    DataFormatError
+        If the sequence cannot be found or its files are malformed.
+    """
     return open_sequence(resolve_sequence_path(path_or_name, cache_dir))
 
 
@@ -123,5 +159,26 @@ def open_drive(
     config: DriveConfig | None = None,
     cache_dir: str | os.PathLike[str] | None = None,
 ) -> Drive:
-    """The virtual radar along a sequence folder or a built-in scene (builds the scatterer map)."""
+    """The virtual radar along a sequence folder or a built-in scene (builds the scatterer map).
+
+    Parameters
+    ----------
+    path_or_name : str or path-like
+        As :func:`resolve_sequence_path`.
+    config : DriveConfig, optional
+        Virtual radar, mounting, field of view and simulation settings; default
+        :class:`DriveConfig()` (Table I radar on the right side, 8 x 8 URA).
+    cache_dir : str or path-like, optional
+        Where built-in scenes are generated; default :func:`default_cache_dir`.
+
+    Returns
+    -------
+    Drive
+        Frames are simulated lazily by :meth:`Drive.frames`.
+
+    Raises
+    ------
+    DataFormatError
+        If the sequence cannot be found or its files are malformed.
+    """
     return Drive.from_sequence(load_sequence(path_or_name, cache_dir), config)

@@ -100,7 +100,13 @@ def _finite(owner: str, name: str, value: float, positive: bool = False) -> None
 
 @dataclass(frozen=True)
 class VirtualMounting:
-    """Where the virtual radar sits on the car (car frame: x forward, y left, z up, rear axle)."""
+    """Where the virtual radar sits on the car (car frame: x forward, y left, z up, rear axle).
+
+    Raises
+    ------
+    ConfigError
+        If a field is not a finite number.
+    """
 
     x_m: float = 2.0
     """Position along the car's x axis from the rear axle [m]."""
@@ -117,7 +123,13 @@ class VirtualMounting:
 
     @classmethod
     def left(cls) -> "VirtualMounting":
-        """The mirror image of the default: left side, looking left."""
+        """The mirror image of the default: left side, looking left.
+
+        Returns
+        -------
+        VirtualMounting
+            x 2.0 m, y +0.9 m, z 0.5 m, yaw +pi/2.
+        """
         return cls(2.0, 0.9, 0.5, math.pi / 2)
 
     @property
@@ -132,7 +144,14 @@ class VirtualMounting:
 
 @dataclass(frozen=True)
 class ScattererConfig:
-    """How detections become scatterers."""
+    """How detections become scatterers.
+
+    Raises
+    ------
+    ConfigError
+        If a length or time is not finite (or ``voxel_m`` not positive, ``moving_window_s``
+        negative), ``moving`` is unknown, or ``rcs_clip_dbsm`` is not an increasing pair.
+    """
 
     height_m: float = 3.0
     """World height of every scatterer (the ground is z = 0) [m]; the paper's 3 m."""
@@ -167,7 +186,15 @@ class ScattererConfig:
 
 @dataclass(frozen=True)
 class DriveConfig:
-    """The virtual radar, its mounting, field of view and simulation settings."""
+    """The virtual radar, its mounting, field of view and simulation settings.
+
+    Raises
+    ------
+    ConfigError
+        If a field of view is not in (0, 90] deg, the range interval is empty or beyond the
+        radar's unambiguous range, ``max_scatterers`` is not positive, ``trajectory`` is
+        unknown, or ``array`` is not an :class:`~radar_odom.array.ArrayGeometry`.
+    """
 
     mounting: VirtualMounting = field(default_factory=VirtualMounting)
     """Where the radar sits on the car (default right side, looking right)."""
@@ -241,7 +268,10 @@ class DriveConfig:
 
 @dataclass(frozen=True, eq=False)
 class SceneScatterers:
-    """The world's scatterers of a drive: a thinned static map and time-stamped moving points."""
+    """The world's scatterers of a drive: a thinned static map and time-stamped moving points.
+
+    Made by :func:`build_scatterers`; the arrays are stored read-only.
+    """
 
     static_positions_m: NDArray[np.float64]
     """(n, 3) static scatterer positions in the world frame [m]."""
@@ -287,7 +317,18 @@ class SceneScatterers:
         return int(self.moving_positions_m.shape[0])
 
     def moving_between(self, t0_s: float, t1_s: float) -> slice:
-        """Rows of the moving scatterers detected within [t0_s, t1_s]."""
+        """Rows of the moving scatterers detected within [t0_s, t1_s].
+
+        Parameters
+        ----------
+        t0_s, t1_s : float
+            Time interval, both ends included [s].
+
+        Returns
+        -------
+        slice
+            Rows of the ``moving_*`` arrays (sorted by time) in the interval.
+        """
         lo = int(np.searchsorted(self.moving_times_s, t0_s, side="left"))
         hi = int(np.searchsorted(self.moving_times_s, t1_s, side="right"))
         return slice(lo, hi)
@@ -312,6 +353,13 @@ def build_scatterers(
     Returns
     -------
     SceneScatterers
+        The thinned static map and the moving detections (sorted by time) with their
+        velocities over ground [m/s] in the world frame.
+
+    Raises
+    ------
+    DataFormatError
+        If ``radar_data.h5`` has become unreadable or a detection's sensor has no mounting.
     """
     config = config or ScattererConfig()
     fields = ["timestamp", "sensor_id", "rcs", "vr_compensated", "x_cc", "y_cc", "label_id"]
@@ -400,7 +448,10 @@ def _thin(
 
 @dataclass(frozen=True, eq=False)
 class DriveTruth:
-    """Ground truth of the virtual radar and of the car at the frames of a drive."""
+    """Ground truth of the virtual radar and of the car at the frames of a drive.
+
+    Made by :meth:`Drive.ground_truth`; poses translate in [m].
+    """
 
     times_s: NDArray[np.float64]
     """(N,) start time of each frame (its first chirp) [s]."""
@@ -412,7 +463,8 @@ class DriveTruth:
     car_poses: NDArray[np.float64]
     """(N, 4, 4) car-to-world poses (rear axle) at the frame starts."""
     car_twists: NDArray[np.float64]
-    """(N, 6) car body twists at the frame middles, in car axes."""
+    """(N, 6) car body twists (vx, vy, 0, 0, 0, yaw_rate) at the frame middles, in car axes
+    [m/s, rad/s]."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -421,6 +473,8 @@ class Drive:
 
     Make one with :meth:`from_sequence` (or :func:`radar_odom.scenes.open_drive`). Frame k
     starts at ``frame_times_s[k]``; :meth:`frames` yields them in order without keeping them.
+    ``len(drive)`` is the number of frames. Methods taking a frame index ``k`` raise
+    :class:`~radar_odom.errors.ConfigError` when it is not an integer in [0, N).
     """
 
     sequence: RadarScenesSequence
@@ -446,7 +500,26 @@ class Drive:
 
     @classmethod
     def from_sequence(cls, sequence: RadarScenesSequence, config: DriveConfig | None = None) -> "Drive":
-        """Build the drive: trajectories, the scatterer map (reads the detections once), frame times."""
+        """Build the drive: trajectories, the scatterer map (reads the detections once), frame times.
+
+        Parameters
+        ----------
+        sequence : RadarScenesSequence
+            The recorded sequence.
+        config : DriveConfig, optional
+            Settings; default :class:`DriveConfig()`.
+
+        Returns
+        -------
+        Drive
+            Frames every ``radar.frame_period_s`` from ``start_s`` (clamped to the odometry)
+            while a frame's chirps end before ``stop_s``.
+
+        Raises
+        ------
+        DataFormatError
+            From reading the sequence's detections (see :func:`build_scatterers`).
+        """
         config = config or DriveConfig()
         car = sequence.car_trajectory(config.trajectory)
         radar_traj = car.to_piecewise_twist(config.mounting.pose)
@@ -474,18 +547,67 @@ class Drive:
         return int(k)
 
     def mid_time_s(self, k: int) -> float:
-        """Time of the middle of frame k's chirps [s] (where its truth twist is taken)."""
+        """Time of the middle of frame k's chirps [s] (where its truth twist is taken).
+
+        Parameters
+        ----------
+        k : int
+            Frame index, 0 <= k < N.
+
+        Returns
+        -------
+        float
+            ``frame_times_s[k] + n_chirps * pri_s / 2`` [s].
+
+        Raises
+        ------
+        ConfigError
+            If ``k`` is not a valid frame index.
+        """
         return float(self.frame_times_s[self._check(k)] + 0.5 * self.config.radar.chirps_duration_s)
 
     def motion(self, k: int) -> ConstantTwistMotion:
-        """Frame k's radar motion: constant twist (the truth at mid-frame) from its start pose."""
+        """Frame k's radar motion: constant twist (the truth at mid-frame) from its start pose.
+
+        Parameters
+        ----------
+        k : int
+            Frame index, 0 <= k < N.
+
+        Returns
+        -------
+        ConstantTwistMotion
+            Velocity [m/s] and angular velocity [rad/s] in radar axes, from the radar-to-world
+            pose at ``frame_times_s[k]``.
+
+        Raises
+        ------
+        ConfigError
+            If ``k`` is not a valid frame index.
+        """
         t0 = float(self.frame_times_s[self._check(k)])
         pose0 = self.radar_trajectory.poses([t0])[0]
         twist = self.radar_trajectory.twist_at([self.mid_time_s(k)])[0]
         return ConstantTwistMotion(twist[:3], twist[3:], pose0, t0)
 
     def truth(self, k: int) -> Truth:
-        """Frame k's ground truth: the radar's body twist at mid-frame, in radar axes."""
+        """Frame k's ground truth: the radar's body twist at mid-frame, in radar axes.
+
+        Parameters
+        ----------
+        k : int
+            Frame index, 0 <= k < N.
+
+        Returns
+        -------
+        Truth
+            Velocity [m/s] and angular velocity [rad/s].
+
+        Raises
+        ------
+        ConfigError
+            If ``k`` is not a valid frame index.
+        """
         twist = self.radar_trajectory.twist_at([self.mid_time_s(k)])[0]
         return Truth(twist[:3], twist[3:])
 
@@ -497,6 +619,24 @@ class Drive:
         half of ``moving_window_s`` of that time are included, moved to it. Returns scatterers
         with ``reference_time_s`` = the frame's middle time: the ``max_scatterers`` largest rcs
         among those in view (ties: the first in the map), in map order.
+
+        Parameters
+        ----------
+        k : int
+            Frame index, 0 <= k < N.
+        motion : ConstantTwistMotion, optional
+            The frame's radar motion; default :meth:`motion` of ``k``.
+
+        Returns
+        -------
+        Scatterers
+            World-frame positions [m] at the frame's middle time, amplitudes and velocities
+            [m/s] (zero for static ones).
+
+        Raises
+        ------
+        ConfigError
+            If ``k`` is not a valid frame index.
         """
         cfg = self.config
         motion = motion or self.motion(k)
@@ -533,7 +673,26 @@ class Drive:
         return Scatterers(pos[idx], amp[idx], vel[idx], t_mid)
 
     def frame(self, k: int, progress: bool = False) -> Frame:
-        """Simulate raw frame k (cube, radar, array, start time, truth)."""
+        """Simulate raw frame k (cube, radar, array, start time, truth).
+
+        Parameters
+        ----------
+        k : int
+            Frame index, 0 <= k < N.
+        progress : bool
+            Show the simulator's progress bar.
+
+        Returns
+        -------
+        Frame
+            Cube (n_virtual, n_chirps, n_samples) from :func:`~radar_odom.simulate.simulate_frame`
+            with noise from ``default_rng([seed, k])``; its truth is :meth:`truth` of ``k``.
+
+        Raises
+        ------
+        ConfigError
+            If ``k`` is not a valid frame index.
+        """
         motion = self.motion(k)
         truth = Truth(motion.velocity_mps, motion.angular_velocity_radps)
         return simulate_frame(
@@ -549,14 +708,39 @@ class Drive:
         )
 
     def frames(self, start: int = 0, stop: int | None = None) -> Iterator[Frame]:
-        """Frames ``start`` to ``stop - 1`` (default: to the end), made one at a time as iterated."""
+        """Frames ``start`` to ``stop - 1`` (default: to the end), made one at a time as iterated.
+
+        Parameters
+        ----------
+        start : int
+            First frame index (>= 0).
+        stop : int, optional
+            One past the last frame index, clamped to N; default N.
+
+        Returns
+        -------
+        iterator of Frame
+            Lazily simulated frames (see :meth:`frame`), none kept.
+
+        Raises
+        ------
+        ConfigError
+            If ``start`` is not a non-negative integer (raised at the call, not on iteration).
+        """
         stop = len(self) if stop is None else min(int(stop), len(self))
         if isinstance(start, bool) or not isinstance(start, (int, np.integer)) or start < 0:
             raise ConfigError(f"frames: start must be a non-negative integer, got {start!r}")
         return (self.frame(k) for k in range(int(start), stop))
 
     def ground_truth(self) -> DriveTruth:
-        """Poses at the frame starts and twists at the frame middles, of the radar and of the car."""
+        """Poses at the frame starts and twists at the frame middles, of the radar and of the car.
+
+        Returns
+        -------
+        DriveTruth
+            (N,) frame times [s], (N, 4, 4) poses and (N, 6) twists [m/s, rad/s]; empty
+            arrays for a drive without frames.
+        """
         t0 = self.frame_times_s
         t_mid = t0 + 0.5 * self.config.radar.chirps_duration_s
         if t0.size == 0:
@@ -579,6 +763,20 @@ def radar_twist_from_car(
 
     ``v_radar = R_m^T (v_car + omega_car x p_m)``, ``omega_radar = R_m^T omega_car`` with
     ``v_car = (vx, 0, 0)`` and ``omega_car = (0, 0, yaw_rate)``.
+
+    Parameters
+    ----------
+    vx_mps : float
+        The car's forward speed [m/s].
+    yaw_rate_radps : float
+        The car's yaw rate, counter-clockwise [rad/s].
+    mounting : VirtualMounting, optional
+        Where the radar sits; default :class:`VirtualMounting()` (right side, looking right).
+
+    Returns
+    -------
+    (6,) array
+        (vx, vy, vz [m/s], w_x, w_y, w_z [rad/s]) of the radar in its own axes.
     """
     mounting = mounting or VirtualMounting()
     return mounted_twists(np.array([[vx_mps, 0, 0, 0, 0, yaw_rate_radps]], dtype=np.float64), mounting.pose)[

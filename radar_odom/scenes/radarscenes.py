@@ -165,7 +165,13 @@ _SMALL_ANGLE_RAD = 1e-9
 
 @dataclass(frozen=True)
 class SensorMounting:
-    """Where a radar sits on the car: position and yaw in the car frame (x forward, y left)."""
+    """Where a radar sits on the car: position and yaw in the car frame (x forward, y left).
+
+    Raises
+    ------
+    ConfigError
+        If ``x_m``, ``y_m`` or ``yaw_rad`` is not a finite number.
+    """
 
     sensor_id: int
     """The radar's ``sensor_id`` in ``radar_data`` (1-4 on the RadarScenes car)."""
@@ -184,7 +190,7 @@ class SensorMounting:
 
     @property
     def pose(self) -> NDArray[np.float64]:
-        """4 x 4 sensor-to-car pose (z = 0)."""
+        """4 x 4 sensor-to-car pose (rotation Rz(yaw), translation (x, y, 0) [m])."""
         return planar_pose_matrices(np.array([self.x_m]), np.array([self.y_m]), np.array([self.yaw_rad]))[0]
 
 
@@ -245,13 +251,27 @@ class Detections:
 
     @property
     def is_static(self) -> NDArray[np.bool_]:
-        """(n,) True for static detections (``label_id == 11``)."""
+        """(n,) True for static detections (``label_id == 11``).
+
+        Raises :class:`~radar_odom.errors.ConfigError` when ``label_id`` was not read.
+        """
         if self.label_id is None:
             raise ConfigError("Detections.is_static needs the column 'label_id', which was not read")
         return self.label_id == STATIC_LABEL
 
     def subset(self, mask: ArrayLike) -> "Detections":
-        """The rows selected by a boolean mask or an index array (a copy)."""
+        """The rows selected by a boolean mask or an index array (a copy).
+
+        Parameters
+        ----------
+        mask : (n,) bool array or int index array
+            Which rows to keep.
+
+        Returns
+        -------
+        Detections
+            The same columns (None where not read), read-only.
+        """
         sel = np.asarray(mask)
         return Detections(
             **{
@@ -311,12 +331,36 @@ class RadarFrameIndex:
         return int(self.timestamp_us.shape[0])
 
     def of_sensor(self, sensor_id: int) -> NDArray[np.intp]:
-        """Indices of the frames of one radar, in time order."""
+        """Indices of the frames of one radar, in time order.
+
+        Parameters
+        ----------
+        sensor_id : int
+            The radar's ``sensor_id``.
+
+        Returns
+        -------
+        (j,) int array
+            Indices into this index's arrays (empty for an unknown sensor).
+        """
         return np.flatnonzero(self.sensor_id == sensor_id)
 
 
 def planar_pose_matrices(x_m: ArrayLike, y_m: ArrayLike, yaw_rad: ArrayLike) -> NDArray[np.float64]:
-    """(n, 4, 4) SE(3) poses of planar poses (rotation about z by yaw, z = 0)."""
+    """(n, 4, 4) SE(3) poses of planar poses (rotation about z by yaw, z = 0).
+
+    Parameters
+    ----------
+    x_m, y_m : float or (n,) array
+        Positions [m].
+    yaw_rad : float or (n,) array
+        Headings, counter-clockwise from the x axis [rad].
+
+    Returns
+    -------
+    (n, 4, 4) array
+        ``[[Rz(yaw), (x, y, 0)], [0, 1]]``.
+    """
     x, y, yaw = (np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in (x_m, y_m, yaw_rad))
     c, s = np.cos(yaw), np.sin(yaw)
     out = np.zeros((x.size, 4, 4))
@@ -362,7 +406,13 @@ class CarTrajectory:
     ``(vx_mps[k], vy_mps[k], yaw_rate_radps[k])`` from the knot pose k. Outside the samples
     the first and last segments are extended. Poses are SE(2) lifted to SE(3) (z = 0, no
     pitch or roll); twists are ``(vx, vy, 0, 0, 0, yaw_rate)`` in the car frame.
-    Use :meth:`RadarScenesSequence.car_trajectory` to make one.
+    Use :meth:`RadarScenesSequence.car_trajectory` to make one. The arrays are stored read-only.
+
+    Raises
+    ------
+    ConfigError
+        If ``times_s`` is not strictly increasing with >= 2 entries or another array is not
+        finite with the matching shape.
     """
 
     times_s: NDArray[np.float64]
@@ -404,7 +454,26 @@ class CarTrajectory:
 
     @classmethod
     def from_odometry(cls, odometry: Odometry, mode: TrajectoryMode = "odometry") -> "CarTrajectory":
-        """The trajectory of a recorded odometry (see :data:`TrajectoryMode`)."""
+        """The trajectory of a recorded odometry (see :data:`TrajectoryMode`).
+
+        Parameters
+        ----------
+        odometry : Odometry
+            The recorded samples (knot times).
+        mode : {"odometry", "poses"}
+            ``"odometry"``: segment twists are the mean of the two samples' (vx, yaw_rate),
+            integrated from the first recorded pose; ``"poses"``: the arcs that join
+            consecutive recorded poses.
+
+        Returns
+        -------
+        CarTrajectory
+
+        Raises
+        ------
+        ConfigError
+            If ``mode`` is unknown (or the odometry gives invalid knots).
+        """
         t = odometry.times_s
         dt = np.diff(t)
         if mode == "odometry":
@@ -432,7 +501,18 @@ class CarTrajectory:
         return cls(t, x, y, yaw, vx, vy, w, mode)
 
     def segment_index(self, times_s: ArrayLike) -> NDArray[np.intp]:
-        """Segment holding each time (clamped to the first and last segment)."""
+        """Segment holding each time (clamped to the first and last segment).
+
+        Parameters
+        ----------
+        times_s : float or (n,) array
+            Times [s].
+
+        Returns
+        -------
+        (n,) int array
+            Segment k with ``times_s[k] <= t < times_s[k + 1]``, clamped to [0, m - 2].
+        """
         idx = (
             np.searchsorted(self.times_s, np.atleast_1d(np.asarray(times_s, dtype=np.float64)), side="right")
             - 1
@@ -442,7 +522,20 @@ class CarTrajectory:
     def planar(
         self, times_s: ArrayLike
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """(x [m], y [m], yaw [rad]) at the given times, each (n,)."""
+        """(x [m], y [m], yaw [rad]) at the given times, each (n,).
+
+        Parameters
+        ----------
+        times_s : float or (n,) array
+            Times [s]; outside the knots the end segments are extended.
+
+        Returns
+        -------
+        x, y : (n,) arrays
+            Rear-axle position in the sequence frame [m].
+        yaw : (n,) array
+            Heading, unwrapped [rad].
+        """
         t = np.atleast_1d(np.asarray(times_s, dtype=np.float64))
         k = self.segment_index(t)
         return _arc(
@@ -456,11 +549,33 @@ class CarTrajectory:
         )
 
     def poses(self, times_s: ArrayLike) -> NDArray[np.float64]:
-        """(n, 4, 4) car-to-world poses at the given times (a :class:`~radar_odom.simulate.PoseSource`)."""
+        """(n, 4, 4) car-to-world poses at the given times (a :class:`~radar_odom.simulate.PoseSource`).
+
+        Parameters
+        ----------
+        times_s : float or (n,) array
+            Times [s].
+
+        Returns
+        -------
+        (n, 4, 4) array
+            Planar poses lifted to SE(3) (z = 0, translation [m]).
+        """
         return planar_pose_matrices(*self.planar(times_s))
 
     def twists(self, times_s: ArrayLike) -> NDArray[np.float64]:
-        """(n, 6) body twists (vx, vy, vz, w_x, w_y, w_z) in the car frame at the given times."""
+        """(n, 6) body twists (vx, vy, vz, w_x, w_y, w_z) in the car frame at the given times.
+
+        Parameters
+        ----------
+        times_s : float or (n,) array
+            Times [s].
+
+        Returns
+        -------
+        (n, 6) array
+            ``(vx, vy, 0, 0, 0, yaw_rate)`` [m/s, rad/s] of the segment holding each time.
+        """
         k = self.segment_index(times_s)
         out = np.zeros((k.size, 6))
         out[:, 0], out[:, 1], out[:, 5] = self.vx_mps[k], self.vy_mps[k], self.yaw_rate_radps[k]
@@ -478,6 +593,16 @@ class CarTrajectory:
         -----
         The body's pose is ``T_car(t) T_m``; with a constant car twist ``(v, omega)`` its body
         twist is the adjoint ``v_b = R_m^T (v + omega x p_m)``, ``omega_b = R_m^T omega``.
+
+        Returns
+        -------
+        PiecewiseTwistTrajectory
+            The body's trajectory with the car's knot times.
+
+        Raises
+        ------
+        ConfigError
+            If ``mount_pose`` is not 4 x 4.
         """
         mount = np.eye(4) if mount_pose is None else np.asarray(mount_pose, dtype=np.float64)
         if mount.shape != (4, 4):
@@ -491,6 +616,18 @@ def mounted_twists(car_twists: ArrayLike, mount_pose: ArrayLike) -> NDArray[np.f
     """Body twists (n, 6) of a body mounted at ``mount_pose`` on a car with body twists (n, 6).
 
     ``v_b = R_m^T (v + omega x p_m)``, ``omega_b = R_m^T omega`` (the adjoint of ``T_m^-1``).
+
+    Parameters
+    ----------
+    car_twists : (n, 6) or (6,) array
+        Car body twists (v [m/s], omega [rad/s]) in the car frame.
+    mount_pose : (4, 4) array
+        Body-to-car pose ``T_m = [[R_m, p_m], [0, 1]]``, ``p_m`` in [m].
+
+    Returns
+    -------
+    (n, 6) array
+        The mounted body's twists (v_b [m/s], omega_b [rad/s]) in its own axes.
     """
     xi = np.atleast_2d(np.asarray(car_twists, dtype=np.float64))
     mount = np.asarray(mount_pose, dtype=np.float64)
@@ -514,6 +651,26 @@ def static_radial_velocity(
     ``v_s = (vx - w y_m, vy + w x_m)``; a static point in direction ``az + yaw_m`` (car frame)
     shows ``vr = -v_s . (cos(az + yaw_m), sin(az + yaw_m))``, i.e.
     ``vr = -((vx - w y_m) cos(az + yaw_m) + (vy + w x_m) sin(az + yaw_m))``.
+
+    Parameters
+    ----------
+    azimuth_rad : float or array
+        Azimuth in the sensor frame, 0 at boresight, counter-clockwise [rad].
+    mount_x_m, mount_y_m : float or array
+        Sensor position in the car frame [m].
+    mount_yaw_rad : float or array
+        Sensor boresight from the car's x axis [rad].
+    vx_mps : float or array
+        Car forward speed [m/s].
+    yaw_rate_radps : float or array
+        Car yaw rate w [rad/s].
+    vy_mps : float or array
+        Car lateral speed [m/s]; 0 on RadarScenes.
+
+    Returns
+    -------
+    float array, broadcast shape
+        Radial velocity [m/s], negative when approaching (RadarScenes' ``vr``).
     """
     psi = np.asarray(azimuth_rad, dtype=np.float64) + np.asarray(mount_yaw_rad, dtype=np.float64)
     w = np.asarray(yaw_rate_radps, dtype=np.float64)
@@ -524,6 +681,16 @@ def static_radial_velocity(
 
 def read_mountings(path: str | os.PathLike[str]) -> dict[int, SensorMounting]:
     """Mountings from a ``sensors.json`` (``{"radar_<id>": {"x": .., "y": .., "yaw": ..}}``).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The ``sensors.json`` file; x, y in [m] and yaw in [rad] in the car frame.
+
+    Returns
+    -------
+    dict of int to SensorMounting
+        Mountings by ``sensor_id`` (from ``id``, or from the key ``radar_<id>``).
 
     Raises
     ------
@@ -572,6 +739,9 @@ def _load_json(path: Path) -> Any:
 class RadarScenesSequence:
     """One RadarScenes sequence on disk: its index, odometry and mountings in memory, its
     detections read lazily. Make one with :func:`open_sequence`.
+
+    The reading methods raise :class:`~radar_odom.errors.DataFormatError` when
+    ``radar_data.h5`` has gone missing or is unreadable.
     """
 
     folder: Path
@@ -622,12 +792,38 @@ class RadarScenesSequence:
         return self.stop_s - self.start_s
 
     def to_seconds(self, timestamp_us: ArrayLike) -> NDArray[np.float64]:
-        """Timestamps [us] as seconds from :attr:`time_origin_us`."""
+        """Timestamps [us] as seconds from :attr:`time_origin_us`.
+
+        Parameters
+        ----------
+        timestamp_us : int or array
+            Timestamps [us].
+
+        Returns
+        -------
+        float array, shape of ``timestamp_us``
+            Times [s] (negative before the first odometry sample).
+        """
         ts = np.asarray(timestamp_us)
         return (ts.astype(np.int64) - np.int64(self.time_origin_us)).astype(np.float64) * _MICRO
 
     def car_trajectory(self, mode: TrajectoryMode = "odometry") -> CarTrajectory:
-        """The car's ground-truth pose and twist at any time (module docstring, :data:`TrajectoryMode`)."""
+        """The car's ground-truth pose and twist at any time (module docstring, :data:`TrajectoryMode`).
+
+        Parameters
+        ----------
+        mode : {"odometry", "poses"}
+            How the segment twists are made.
+
+        Returns
+        -------
+        CarTrajectory
+
+        Raises
+        ------
+        ConfigError
+            If ``mode`` is unknown.
+        """
         return CarTrajectory.from_odometry(self.odometry, mode)
 
     def read_detections(
@@ -641,7 +837,20 @@ class RadarScenesSequence:
             File field names (keys of :data:`RADAR_DATA_FIELDS` except ``uuid`` and
             ``track_id``); default all of them. Only these are read.
         start, stop : int
-            Row range.
+            Row range ``[start, stop)``; ``stop`` None: to the last row.
+
+        Returns
+        -------
+        Detections
+            The columns read (named as :class:`Detections`' attributes, in the file's units),
+            the others None.
+
+        Raises
+        ------
+        ConfigError
+            If a field is unknown or the rows lie outside ``radar_data``.
+        DataFormatError
+            If ``radar_data.h5`` is missing or unreadable.
         """
         names = [f for f in _DETECTION_COLUMNS] if fields is None else list(fields)
         unknown = [f for f in names if f not in _DETECTION_COLUMNS]
@@ -660,13 +869,49 @@ class RadarScenesSequence:
         return Detections(**{_DETECTION_COLUMNS[n]: _readonly(np.ascontiguousarray(data[n])) for n in names})
 
     def frame_detections(self, frame: int, fields: Sequence[str] | None = None) -> Detections:
-        """The detections of radar frame ``frame`` (an index into :attr:`frames`)."""
+        """The detections of radar frame ``frame`` (an index into :attr:`frames`).
+
+        Parameters
+        ----------
+        frame : int
+            Index into :attr:`frames`, 0 <= frame < len(frames).
+        fields : sequence of str, optional
+            As :meth:`read_detections`.
+
+        Returns
+        -------
+        Detections
+            The rows ``[frames.start[frame], frames.stop[frame])``.
+
+        Raises
+        ------
+        ConfigError
+            If ``frame`` is out of range or a field is unknown.
+        DataFormatError
+            If ``radar_data.h5`` is missing or unreadable.
+        """
         if not (isinstance(frame, (int, np.integer)) and 0 <= frame < len(self.frames)):
             raise ConfigError(f"frame_detections: frame must be in [0, {len(self.frames)}), got {frame!r}")
         return self.read_detections(fields, int(self.frames.start[frame]), int(self.frames.stop[frame]))
 
     def detection_times_s(self, detections: Detections) -> NDArray[np.float64]:
-        """(n,) time of each detection [s] (needs the ``timestamp`` column)."""
+        """(n,) time of each detection [s] (needs the ``timestamp`` column).
+
+        Parameters
+        ----------
+        detections : Detections
+            Read with the ``timestamp`` field.
+
+        Returns
+        -------
+        (n,) array
+            Seconds from :attr:`time_origin_us` [s].
+
+        Raises
+        ------
+        ConfigError
+            If the ``timestamp`` column was not read.
+        """
         if detections.timestamp_us is None:
             raise ConfigError("detection_times_s needs the column 'timestamp', which was not read")
         return self.to_seconds(detections.timestamp_us)
@@ -674,7 +919,25 @@ class RadarScenesSequence:
     def mounting_arrays(
         self, sensor_id: ArrayLike
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """(x_m, y_m, yaw_rad) of the mounting of each given sensor id, each (n,)."""
+        """(x_m, y_m, yaw_rad) of the mounting of each given sensor id, each (n,).
+
+        Parameters
+        ----------
+        sensor_id : int or (n,) int array
+            Sensor ids, e.g. a :class:`Detections` ``sensor_id`` column.
+
+        Returns
+        -------
+        x_m, y_m : arrays, shape of ``sensor_id``
+            Mounting positions in the car frame [m].
+        yaw_rad : array, shape of ``sensor_id``
+            Boresight directions from the car's x axis [rad].
+
+        Raises
+        ------
+        DataFormatError
+            If a sensor id has no mounting.
+        """
         ids = np.asarray(sensor_id, dtype=np.int64)
         table = np.full((int(max(self.mountings)) + 1, 3), np.nan)
         for sid, m in self.mountings.items():
@@ -754,6 +1017,11 @@ def open_sequence(
     DataFormatError
         A file is missing or unreadable, a dataset or field is missing, or a ``scenes.json``
         index lies outside the data; the message names the file and the field.
+
+    Returns
+    -------
+    RadarScenesSequence
+        Its times count from the first odometry timestamp.
     """
     folder = _sequence_folder(path)
     h5_path, scenes_path = folder / "radar_data.h5", folder / "scenes.json"
@@ -894,7 +1162,13 @@ class SequenceSummary:
     """Virtual-radar frames that fit in the drive."""
 
     def lines(self) -> list[str]:
-        """The summary as text lines."""
+        """The summary as text lines.
+
+        Returns
+        -------
+        list of str
+            One line per item, label then value with units.
+        """
         per_sensor = ", ".join(f"{s}: {n}" for s, n in sorted(self.frames_per_sensor.items()))
         return [
             f"sequence        {self.name}",
@@ -921,6 +1195,15 @@ def summarize_sequence(sequence: RadarScenesSequence, radar: RadarConfig | None 
         The sequence (reads its ``label_id`` column).
     radar : RadarConfig, optional
         The virtual radar, for its frame period and chirp time; default Table I.
+
+    Returns
+    -------
+    SequenceSummary
+
+    Raises
+    ------
+    DataFormatError
+        If ``radar_data.h5`` is missing or unreadable.
     """
     radar = radar or RadarConfig()
     labels = sequence.read_detections(["label_id"]).label_id
@@ -955,6 +1238,15 @@ def odometry_integration_errors(
     yaw rate (:meth:`RadarScenesSequence.car_trajectory` ``"odometry"``), anchored at the
     recorded pose at the window's start, is compared with the recorded x_seq, y_seq at its end.
 
+    Parameters
+    ----------
+    sequence : RadarScenesSequence
+        The sequence (only its odometry is used).
+    window_s : float
+        Window length [s].
+    step_s : float
+        Time between window starts [s].
+
     Returns
     -------
     (n_windows,) array
@@ -980,6 +1272,23 @@ def static_doppler_residuals(sequence: "RadarScenesSequence", flip_azimuth: bool
     The prediction is the static-scene Doppler model through the loader's mountings and the
     car's twist at each detection's time (:func:`static_radial_velocity`); ``flip_azimuth``
     negates the azimuth, the wrong sign convention, for comparison.
+
+    Parameters
+    ----------
+    sequence : RadarScenesSequence
+        The sequence (reads the columns timestamp, sensor_id, azimuth_sc, vr, label_id).
+    flip_azimuth : bool
+        Negate the recorded azimuths.
+
+    Returns
+    -------
+    (n_static,) array
+        ``vr - predicted`` of every static detection, in row order [m/s].
+
+    Raises
+    ------
+    DataFormatError
+        If ``radar_data.h5`` is unreadable or a sensor has no mounting.
     """
     det = sequence.read_detections(["timestamp", "sensor_id", "azimuth_sc", "vr", "label_id"])
     twist = sequence.car_trajectory().twists(sequence.detection_times_s(det))

@@ -80,11 +80,24 @@ class SceneSource(Protocol):
     """A scene that can write itself as a RadarScenes-layout sequence."""
 
     name: str
+    """Sequence name (and folder name)."""
     description: str
+    """One line for humans."""
 
     def write(self, folder: Path) -> Path:
         """Write ``folder/<name>/{radar_data.h5, scenes.json}`` and ``folder/sensors.json``;
-        return the sequence folder."""
+        return the sequence folder.
+
+        Parameters
+        ----------
+        folder : Path
+            Existing folder to write into.
+
+        Returns
+        -------
+        Path
+            ``folder / name``.
+        """
         ...
 
 
@@ -102,7 +115,14 @@ class DriveLeg:
 
 @dataclass(frozen=True)
 class SyntheticScene:
-    """A procedural scene and drive (a :class:`SceneSource`)."""
+    """A procedural scene and drive (a :class:`SceneSource`).
+
+    Raises
+    ------
+    ConfigError
+        If ``legs`` is empty, a leg has a non-positive duration or speed, or ``layout`` is
+        unknown.
+    """
 
     name: str
     """Sequence name (and folder name)."""
@@ -144,7 +164,14 @@ class SyntheticScene:
         return float(sum(leg.duration_s for leg in self.legs))
 
     def odometry(self) -> Odometry:
-        """The drive's odometry samples (float32-rounded as stored, yaw unwrapped)."""
+        """The drive's odometry samples (float32-rounded as stored, yaw unwrapped).
+
+        Returns
+        -------
+        Odometry
+            Samples at ``odometry_rate_hz`` over :attr:`duration_s`; poses are the integral of
+            (vx [m/s], yaw rate [rad/s]) from ``start_pose``.
+        """
         dt = 1.0 / self.odometry_rate_hz
         n = int(math.floor(self.duration_s / dt + 1e-9)) + 1
         ts_us = self.time_origin_us + np.round(np.arange(n) * dt * 1e6).astype(np.int64)
@@ -167,7 +194,18 @@ class SyntheticScene:
         return Odometry(ts_us.astype(np.uint64), t, car.x_m.copy(), car.y_m.copy(), car.yaw_rad.copy(), vx, w)
 
     def write(self, folder: Path) -> Path:
-        """Generate the scene into ``folder/<name>/`` (and ``folder/sensors.json``)."""
+        """Generate the scene into ``folder/<name>/`` (and ``folder/sensors.json``).
+
+        Parameters
+        ----------
+        folder : Path
+            Existing folder to write into; ``folder/<name>/`` is created.
+
+        Returns
+        -------
+        Path
+            The sequence folder ``folder / name`` (``radar_data.h5``, ``scenes.json``).
+        """
         folder = Path(folder)
         rng = np.random.default_rng(self.seed)
         odo = self.odometry()
@@ -647,7 +685,13 @@ BUILTIN_SCENES: Mapping[str, SceneSource] = {
 
 def default_cache_dir() -> Path:
     """Where built-in scenes are generated: ``$RADAR_ODOM_CACHE``, else the user's cache folder
-    (``$XDG_CACHE_HOME`` or ``~/.cache``) / ``radar_odom``."""
+    (``$XDG_CACHE_HOME`` or ``~/.cache``) / ``radar_odom``.
+
+    Returns
+    -------
+    Path
+        The folder (not created here).
+    """
     env = os.environ.get("RADAR_ODOM_CACHE")
     if env:
         return Path(env).expanduser()
@@ -667,6 +711,18 @@ def builtin_scene_path(name: str, cache_dir: str | os.PathLike[str] | None = Non
         A key of :data:`BUILTIN_SCENES`.
     cache_dir : path, optional
         Default :func:`default_cache_dir`. The scenes live in ``<cache_dir>/scenes-v<version>/``.
+
+    Returns
+    -------
+    Path
+        ``<cache_dir>/scenes-v<version>/<name>``, holding ``radar_data.h5`` and ``scenes.json``.
+
+    Raises
+    ------
+    ConfigError
+        If ``name`` is not a built-in scene.
+    DataFormatError
+        If the cache folder cannot be created.
     """
     if name not in BUILTIN_SCENES:
         raise ConfigError(f"unknown built-in scene {name!r}; built-in: {', '.join(sorted(BUILTIN_SCENES))}")
