@@ -30,14 +30,15 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol, TypeVar
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from radar_odom.array import ArrayGeometry
 from radar_odom.egomotion.base import AXES, make_estimator
-from radar_odom.errors import ConfigError, EstimationError
+from radar_odom.errors import ConfigError, DataFormatError, EstimationError
+from radar_odom.executor import Executor, LocalExecutor, worker_count
 from radar_odom.frame import Frame
 from radar_odom.motion import ConstantTwistMotion
 from radar_odom.radar import RadarConfig
@@ -51,7 +52,6 @@ __all__ = [
     "TrialSpec",
     "TrialRow",
     "run_trial",
-    "TrialMapper",
     "map_trials",
     "AxisStats",
     "MethodSummary",
@@ -60,6 +60,8 @@ __all__ = [
     "MonteCarloResult",
     "run_case",
     "write_outputs",
+    "load_result",
+    "source_digest",
     "format_table",
     "plot_result",
 ]
@@ -369,24 +371,10 @@ S = TypeVar("S")
 R = TypeVar("R")
 
 
-class TrialMapper(Protocol):
-    """A back end that runs ``fn`` on every spec and returns the results in spec order.
-
-    :func:`map_trials` (local processes) is the default; a distributed back end (e.g. Dask)
-    implements the same call.
-    """
-
-    def __call__(
-        self, fn: Callable[[S], R], specs: Iterable[S], workers: int | None = None, progress: bool = False
-    ) -> list[R]: ...
-
-
 def _worker_count(workers: int | None) -> int:
-    if workers is None:
-        return os.cpu_count() or 1
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise ConfigError(f"workers must be a positive integer or None, got {workers!r}")
-    return int(workers)
+    if isinstance(workers, np.integer):
+        workers = int(workers)
+    return worker_count(workers)
 
 
 def map_trials(
@@ -401,63 +389,17 @@ def map_trials(
     specs : iterable
         Picklable trial specifications.
     workers : int, optional
-        Processes of a :class:`concurrent.futures.ProcessPoolExecutor`; default
-        ``os.cpu_count()``. 1 runs in this process, without a pool.
+        Local processes (:class:`~radar_odom.executor.LocalExecutor`); default every core,
+        1 runs in this process.
     progress : bool
         Show a tqdm progress bar.
 
     Returns
     -------
     list
-        ``[fn(s) for s in specs]``; the first exception of a trial is re-raised and the
-        trials not yet started are cancelled.
-
-    Notes
-    -----
-    The pool uses the platform's default start method. On Linux (``fork``) every worker
-    runs the code the parent process had imported, even if the sources change during a
-    long run; with ``spawn`` or ``forkserver`` the workers import the sources afresh.
-    Each worker's numpy may use several BLAS threads; with as many workers as cores, set
-    ``OPENBLAS_NUM_THREADS=1`` (or the MKL equivalent) before starting Python to avoid
-    oversubscription.
+        ``[fn(s) for s in specs]``; the first exception of a trial is re-raised.
     """
-    items = list(specs)
-    n_workers = min(_worker_count(workers), max(len(items), 1))
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(items), desc="trials", unit="trial")
-    try:
-        if n_workers == 1:
-            results = []
-            for item in items:
-                results.append(fn(item))
-                if bar is not None:
-                    bar.update()
-            return results
-        from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
-
-        pool = ProcessPoolExecutor(max_workers=n_workers)
-        try:
-            futures = [pool.submit(fn, item) for item in items]
-            pending = set(futures)
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-                if bar is not None:
-                    bar.update(len(done))
-                for future in done:
-                    if future.exception() is not None:
-                        raise future.exception()  # type: ignore[misc]
-            return [f.result() for f in futures]
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        finally:
-            pool.shutdown(wait=True)
-    finally:
-        if bar is not None:
-            bar.close()
+    return LocalExecutor(_worker_count(workers)).map(fn, specs, progress=progress, desc="trials")
 
 
 # -- summaries -----------------------------------------------------------------------------
@@ -524,6 +466,39 @@ class PointSummary:
     """Position on the sweep axis (None off the sweep)."""
     methods: Mapping[str, MethodSummary]
     """Statistics by method name."""
+
+
+def _nan_if_none(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _summary_from_json(data: Mapping[str, Any]) -> MethodSummary:
+    """Inverse of :meth:`MethodSummary.to_json` (None -> NaN)."""
+    names = [f.name for f in dataclasses.fields(AxisStats)]
+    axes = {axis: AxisStats(*(_nan_if_none(data[axis][name]) for name in names)) for axis in AXES}
+    return MethodSummary(
+        axes,
+        int(data["n_valid"]),
+        int(data["n_invalid"]),
+        *(_nan_if_none(data[k]) for k in ("nees_mean", "nees_median", "time_median_s")),
+    )
+
+
+def _row_from_json(data: Mapping[str, Any]) -> TrialRow:
+    """Inverse of :meth:`TrialRow.to_json` (None -> NaN)."""
+    return TrialRow(
+        data["point"],
+        int(data["point_index"]),
+        int(data["trial"]),
+        data["method"],
+        bool(data["valid"]),
+        int(data["n_detections"]),
+        tuple(_nan_if_none(data["truth"][a]) for a in AXES),
+        tuple(_nan_if_none(data["error"][a]) for a in AXES),
+        _nan_if_none(data["nees"]),
+        float(data["time_s"]),
+        data.get("reason", ""),
+    )
 
 
 def _median(values: NDArray[np.float64]) -> float:
@@ -632,6 +607,69 @@ class MonteCarloResult:
         out["points"] = points
         return out
 
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any], rows: Sequence[TrialRow] = ()) -> MonteCarloResult:
+        """Rebuild a run from the content of its ``results.json`` (:meth:`to_json`).
+
+        Parameters
+        ----------
+        data : mapping
+            The parsed ``results.json``.
+        rows : sequence of TrialRow
+            The run's trial rows (``trials.json``); none by default, which leaves the
+            summaries, tables and sweep figures intact but the case-A figures empty.
+
+        Returns
+        -------
+        MonteCarloResult
+            ``from_json(r.to_json(), r.rows).to_json() == r.to_json()``. ``selected_points``
+            is None when the file holds every point of its case; ``n_targets_override`` is
+            set when the points' target counts differ from the case's.
+
+        Raises
+        ------
+        DataFormatError
+            A field is missing or has a wrong type, or the case or a point label is unknown.
+        """
+        try:
+            case = data["case"]
+            if case not in CASES:
+                raise DataFormatError(f"results: case must be one of {', '.join(CASES)}, got {case!r}")
+            definition = CASES[case]
+            points = []
+            for p in data["points"]:
+                if p["label"] not in definition.labels:
+                    raise DataFormatError(
+                        f"results: unknown point {p['label']!r} for case {case}; expected some of: "
+                        f"{', '.join(definition.labels)}"
+                    )
+                index = definition.labels.index(p["label"])
+                methods = {name: _summary_from_json(s) for name, s in p["methods"].items()}
+                value = definition.points[index].value
+                points.append(PointSummary(p["label"], index, p["settings"], value, methods))
+            labels = tuple(p.label for p in points)
+            counts = {
+                int(p.settings["n_targets"])
+                for p in points
+                if p.settings["n_targets"] != definition.points[p.index].n_targets
+            }
+            return cls(
+                case,
+                int(data["trials"]),
+                int(data["seed"]),
+                tuple(data["settings"]["methods"]),
+                data["settings"],
+                tuple(points),
+                tuple(rows),
+                None if labels == definition.labels else labels,
+                counts.pop() if len(counts) == 1 else None,
+            )
+        except DataFormatError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:  # a field missing or of the wrong type
+            detail = f"{type(exc).__name__}: {exc}"
+            raise DataFormatError(f"results: not the layout of a results.json ({detail})") from None
+
 
 def _select_points(case: MonteCarloCase, points: Sequence[str] | None) -> list[int]:
     if points is None:
@@ -660,8 +698,14 @@ def _estimator_settings(methods: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def _source_digest() -> str:
-    """SHA-256 over the package's Python sources (path and content), to tell code versions apart."""
+def source_digest() -> str:
+    """SHA-256 over the package's Python sources (path and content), to tell code versions apart.
+
+    Returns
+    -------
+    str
+        Hex digest; it changes with any edit of any module of the installed package.
+    """
     import hashlib
 
     root = Path(__file__).resolve().parent
@@ -689,7 +733,7 @@ def run_case(
     progress: bool = False,
     n_targets: int | None = None,
     *,
-    mapper: TrialMapper | None = None,
+    executor: Executor | None = None,
 ) -> MonteCarloResult:
     """Run a Monte Carlo case of the paper.
 
@@ -713,8 +757,10 @@ def run_case(
     n_targets : int, optional
         Replace every point's number of targets (quick runs); not for case D, whose sweep
         variable it is (restrict ``points`` there instead).
-    mapper : TrialMapper, optional
-        Execution back end; default :func:`map_trials` (local processes).
+    executor : Executor, optional
+        Where the trials run (:mod:`radar_odom.executor`: local processes, Dask); default a
+        :class:`~radar_odom.executor.LocalExecutor` with ``workers`` processes. The results
+        do not depend on it.
 
     Returns
     -------
@@ -760,7 +806,8 @@ def run_case(
         for i in indices
         for k in range(int(trials))
     ]
-    outcomes = (mapper or map_trials)(run_trial, specs, workers, progress)
+    runner = executor if executor is not None else LocalExecutor(_worker_count(workers))
+    outcomes = runner.map(run_trial, specs, progress=progress, desc="trials")
     rows = tuple(row for outcome in outcomes for row in outcome)
 
     summaries = []
@@ -788,7 +835,7 @@ def run_case(
     from radar_odom import __version__
 
     settings["radar_odom_version"] = __version__
-    settings["source_sha256"] = _source_digest()
+    settings["source_sha256"] = source_digest()
     return MonteCarloResult(
         key,
         int(trials),
@@ -862,6 +909,52 @@ def write_outputs(result: MonteCarloResult, out_dir: str | os.PathLike[str]) -> 
     written.append(table)
     written.extend(plot_result(result, path))
     return written
+
+
+def load_result(path: str | os.PathLike[str]) -> MonteCarloResult:
+    """Read back a run that :func:`write_outputs` stored.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``results.json`` file, or the folder holding it. A ``trials.json`` beside it
+        fills :attr:`MonteCarloResult.rows`; without one the rows are empty.
+
+    Returns
+    -------
+    MonteCarloResult
+        As :meth:`MonteCarloResult.from_json`; ``load_result(p).to_json()`` equals the
+        file's content.
+
+    Raises
+    ------
+    DataFormatError
+        No such file, not JSON, or not the layout of ``results.json`` / ``trials.json``;
+        the message names the file.
+    """
+    given = Path(path).expanduser()
+    file = given / "results.json" if given.is_dir() else given
+    if not file.is_file():
+        raise DataFormatError(f"{given}: no results.json there (expected the file or the folder holding it)")
+    trials = file.with_name("trials.json")
+
+    def read(name: Path) -> Any:
+        try:
+            return json.loads(name.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DataFormatError(f"{name}: cannot read it as JSON ({exc})") from None
+
+    rows: list[TrialRow] = []
+    if trials.is_file():
+        try:
+            rows = [_row_from_json(r) for r in read(trials)]
+        except (KeyError, TypeError, ValueError) as exc:
+            detail = f"{type(exc).__name__}: {exc}"
+            raise DataFormatError(f"{trials}: not the layout of trials.json ({detail})") from None
+    try:
+        return MonteCarloResult.from_json(read(file), rows)
+    except DataFormatError as exc:
+        raise DataFormatError(f"{file}: {str(exc).removeprefix('results: ')}") from None
 
 
 def _fmt(x: float, digits: int = 4) -> str:

@@ -236,8 +236,9 @@ def test_case_b_one_point_with_few_targets(tmp_path):
 # -- bad input fails fast ----------------------------------------------------------------
 
 
-def _never(*args, **kwargs):
-    pytest.fail("a trial ran before the arguments were checked")
+class _Never:
+    def map(self, *args, **kwargs):
+        pytest.fail("a trial ran before the arguments were checked")
 
 
 @pytest.mark.parametrize(
@@ -255,7 +256,7 @@ def _never(*args, **kwargs):
 )
 def test_bad_arguments_fail_before_any_trial(kwargs, match):
     with pytest.raises(ConfigError, match=match):
-        run_case(**{"case": "A", "trials": 1, **kwargs}, mapper=_never)
+        run_case(**{"case": "A", "trials": 1, **kwargs}, executor=_Never())
 
 
 def test_write_outputs_needs_an_existing_parent(case_a_serial, tmp_path):
