@@ -27,7 +27,29 @@ def make_backend(
     name: str, initial_pose: ArrayLike | None = None, config: FusionConfig | None = None, **options: Any
 ) -> FusionBackend:
     """A fusion back end by registered name (``dead-reckoning``, ``ekf``, ``gtsam-batch``,
-    ``gtsam-isam2``, ``gtsam-imu``), ready to be fed :class:`RadarStep` objects."""
+    ``gtsam-isam2``, ``gtsam-imu``), ready to be fed :class:`RadarStep` objects.
+
+    Parameters
+    ----------
+    name : str
+        Registered back-end name.
+    initial_pose : (4, 4) array, optional
+        Body-to-world pose at the first boundary (translation [m]); identity when None.
+    config : FusionConfig, optional
+        Priors and noise densities; defaults when None.
+    **options
+        Back-end specific keywords (``imu=`` for ``gtsam-imu``).
+
+    Returns
+    -------
+    FusionBackend
+
+    Raises
+    ------
+    ConfigError
+        If ``name`` is not registered, ``initial_pose`` is not a rigid transform, or an
+        option is missing or invalid.
+    """
     _load_builtin()
     if name not in BACKENDS:
         raise ConfigError(f"unknown fusion back end {name!r}; registered: {', '.join(sorted(BACKENDS))}")
@@ -70,6 +92,16 @@ def fuse(
     Trajectory
         ``N + 1`` body poses at the update boundaries (see :mod:`radar_odom.fusion.base`),
         with per-pose covariances. The inputs are not modified.
+
+    Raises
+    ------
+    ConfigError
+        If ``backend`` is unknown, ``imu`` is missing for ``gtsam-imu`` or given to another
+        back end, or a pose or option is invalid.
+    DataFormatError
+        If the estimates are not EgoMotion with at least two strictly increasing finite times.
+    EstimationError
+        If no estimate is valid.
     """
     base = config or FusionConfig()
     if robust != base.robust:
@@ -82,6 +114,6 @@ def fuse(
     elif imu is not None:
         raise ConfigError(f"fuse: imu measurements are only used by 'gtsam-imu', got back end {backend!r}")
     fusion = make_backend(backend, initial_pose, base, **options)
-    for step in make_steps(estimates, extrinsics, base.bridge_inflation):
+    for step in make_steps(estimates, extrinsics, base.bridge_inflation, base.twist_prior_std):
         fusion.add(step)
     return fusion.trajectory()

@@ -47,6 +47,7 @@ __all__ = [
     "radar_to_body_twist",
     "interval_bounds",
     "make_steps",
+    "apply_twist_prior",
     "propagate_pose_covariance",
     "as_pose",
 ]
@@ -68,7 +69,7 @@ class RadarStep:
     twist: NDArray[np.float64]
     """(6,) body twist (v, omega) [m/s, rad/s] in the vehicle body frame."""
     covariance: NDArray[np.float64]
-    """(6, 6) covariance of ``twist`` (order vx vy vz wx wy wz)."""
+    """(6, 6) covariance of ``twist`` (order vx vy vz wx wy wz) [(m/s)^2, (rad/s)^2]."""
     measured: bool
     """True when the twist comes from a valid estimate; False when the interval was bridged."""
 
@@ -80,7 +81,14 @@ class RadarStep:
 
 @dataclass(frozen=True)
 class FusionConfig:
-    """Options shared by the back ends."""
+    """Options shared by the back ends.
+
+    Raises
+    ------
+    ConfigError
+        If ``robust`` is unknown, a positive field is not finite and positive, or
+        ``twist_prior_std`` is not None or six finite positive values.
+    """
 
     initial_pose_std: float = 1e-6
     """Standard deviation of the prior on the first pose (translation [m] and rotation [rad])."""
@@ -95,6 +103,14 @@ class FusionConfig:
     """Tuning constant of the robust loss (in standard deviations)."""
     bridge_inflation: float = 10.0
     """Factor on the neighbours' covariance for a bridged (invalid) interval."""
+    twist_prior_std: tuple[float, float, float, float, float, float] | None = (
+        50.0, 50.0, 50.0, 1.0, 1.0, 1.0
+    )
+    """Standard deviations of a wide zero-mean prior on every body twist (vx, vy, vz [m/s],
+    wx, wy, wz [rad/s]), fused with each radar estimate before any back end sees it (see
+    :func:`apply_twist_prior`). It bounds what an estimator does not observe (Doppler-only
+    methods claim nothing on rotation: a variance of 1e6) at what a road vehicle can do,
+    and barely moves a component measured well. None turns it off."""
     nonholonomic_std_mps: float | None = None
     """When set, graph back ends add a vehicle prior: the body's lateral and vertical velocity
     (body y, z) are zero with this standard deviation [m/s]. Only for a body frame at a
@@ -107,6 +123,13 @@ class FusionConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"FusionConfig.{name}: expected a finite positive number, got {value!r}")
+        if self.twist_prior_std is not None:
+            prior = np.asarray(self.twist_prior_std, dtype=np.float64)
+            if prior.shape != (6,) or not np.all(np.isfinite(prior)) or np.any(prior <= 0):
+                raise ConfigError(
+                    "FusionConfig.twist_prior_std: expected None or 6 finite positive values, "
+                    f"got {self.twist_prior_std!r}"
+                )
         if self.nonholonomic_std_mps is not None and not (
             np.isfinite(self.nonholonomic_std_mps) and self.nonholonomic_std_mps > 0
         ):
@@ -114,22 +137,41 @@ class FusionConfig:
 
     @property
     def twist_psd(self) -> NDArray[np.float64]:
-        """(6,) diagonal power spectral density of the twist random walk (v then omega)."""
+        """(6,) diagonal power spectral density of the twist random walk (v then omega)
+        [m^2/s^3 x 3, rad^2/s^3 x 3]."""
         return np.array([self.accel_psd] * 3 + [self.angular_accel_psd] * 3)
 
 
 @runtime_checkable
 class FusionBackend(Protocol):
-    """A fusion back end: fed one radar step at a time, it returns a body trajectory."""
+    """A fusion back end: fed one radar step at a time, it returns a body trajectory.
+
+    Implementations register with :data:`register_backend` and are constructed as
+    ``cls(initial_pose, config, **options)`` (see :func:`~radar_odom.fusion.api.make_backend`).
+    """
 
     name: ClassVar[str]
+    """Registered name (set by :data:`register_backend`)."""
 
     def add(self, step: RadarStep) -> None:
-        """Take in the next update interval (online back ends update their estimate here)."""
+        """Take in the next update interval (online back ends update their estimate here).
+
+        Parameters
+        ----------
+        step : RadarStep
+            The next interval, starting where the previous one ended: body twist
+            [m/s, rad/s] and its (6, 6) covariance.
+        """
         ...
 
     def trajectory(self) -> Trajectory:
-        """The body trajectory at the interval boundaries so far."""
+        """The body trajectory at the interval boundaries so far.
+
+        Returns
+        -------
+        Trajectory
+            ``n_steps + 1`` body-to-world poses with (6, 6) covariances.
+        """
         ...
 
 
@@ -141,7 +183,26 @@ register_backend = registrar(BACKENDS, "fusion back end")
 
 
 def as_pose(name: str, value: ArrayLike | None) -> NDArray[np.float64]:
-    """Validate a 4 x 4 rigid transform (identity when None); returns a new array."""
+    """Validate a 4 x 4 rigid transform (identity when None); returns a new array.
+
+    Parameters
+    ----------
+    name : str
+        What the pose is, for the error message (e.g. ``"extrinsics"``).
+    value : (4, 4) array or None
+        Homogeneous transform ``[[R, p], [0, 1]]``, ``p`` in [m].
+
+    Returns
+    -------
+    (4, 4) array
+        A float64 copy (identity for None).
+
+    Raises
+    ------
+    ConfigError
+        If the value is not a finite 4 x 4 array, R is not a rotation (within 1e-6), or the
+        last row is not (0, 0, 0, 1).
+    """
     pose = np.eye(4) if value is None else np.array(value, dtype=np.float64)
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         raise ConfigError(f"{name}: expected a finite 4 x 4 pose, got shape {pose.shape}")
@@ -159,6 +220,16 @@ def adjoint(pose: ArrayLike) -> NDArray[np.float64]:
     Notes
     -----
     ``Ad(T) = [[R, [p]_x R], [0, R]]``, so that ``T exp(xi^) T^-1 = exp((Ad(T) xi)^)``.
+
+    Parameters
+    ----------
+    pose : (4, 4) array
+        Homogeneous transform ``[[R, p], [0, 1]]``, ``p`` in [m].
+
+    Returns
+    -------
+    (6, 6) array
+        ``Ad(T)``; applied to a twist (v [m/s], omega [rad/s]).
     """
     t = np.asarray(pose, dtype=np.float64)
     r, p = t[:3, :3], t[:3, 3]
@@ -170,7 +241,18 @@ def adjoint(pose: ArrayLike) -> NDArray[np.float64]:
 
 
 def ad(twist: ArrayLike) -> NDArray[np.float64]:
-    """(6, 6) small adjoint ``ad(xi) = [[[w]_x, [v]_x], [0, [w]_x]]`` for ``xi = (v, omega)``."""
+    """(6, 6) small adjoint ``ad(xi) = [[[w]_x, [v]_x], [0, [w]_x]]`` for ``xi = (v, omega)``.
+
+    Parameters
+    ----------
+    twist : (6,) array
+        ``(v, omega)``, a twist [m/s, rad/s] or an increment [m, rad].
+
+    Returns
+    -------
+    (6, 6) array
+        ``ad(xi)``, so that ``ad(xi) eta`` is the Lie bracket ``[xi, eta]``.
+    """
     xi = np.asarray(twist, dtype=np.float64)
     out = np.zeros((6, 6))
     out[:3, :3] = hat(xi[3:])
@@ -186,6 +268,16 @@ def se3_right_jacobian(twist: ArrayLike) -> NDArray[np.float64]:
     -----
     ``exp(xi + d) ~= exp(xi) exp(J_r(xi) d)`` with ``J_r(xi) = sum_n (-ad(xi))^n / (n + 1)!``,
     summed to 20 terms (exact to rounding for the per-update increments used here).
+
+    Parameters
+    ----------
+    twist : (6,) array
+        Increment ``xi = (v, omega)`` [m, rad] (a twist times a duration).
+
+    Returns
+    -------
+    (6, 6) array
+        ``J_r(xi)``.
     """
     a = -ad(twist)
     out = np.eye(6)
@@ -204,6 +296,22 @@ def propagate_pose_covariance(
     Notes
     -----
     ``delta' = Ad(exp(-xi dt)) delta + J_r(xi dt) dt delta_xi``, the same Jacobians as the EKF.
+
+    Parameters
+    ----------
+    cov_pose : (6, 6) array
+        Covariance of the pose's right perturbation (translation [m^2], rotation [rad^2]).
+    twist : (6,) array
+        Body twist xi (v [m/s], omega [rad/s]) over the step.
+    cov_twist : (6, 6) array
+        Its covariance [(m/s)^2, (rad/s)^2].
+    dt_s : float
+        Step length [s].
+
+    Returns
+    -------
+    (6, 6) array
+        Covariance of the right perturbation of ``T exp(xi dt)``.
     """
     a = adjoint(se3_exp(-twist * dt_s))
     j = se3_right_jacobian(twist * dt_s) * dt_s
@@ -231,7 +339,23 @@ def radar_to_body_twist(
 
 
 def interval_bounds(times_s: ArrayLike) -> NDArray[np.float64]:
-    """(N + 1,) pose boundary times ``tau`` around N estimate times (see the module notes)."""
+    """(N + 1,) pose boundary times ``tau`` around N estimate times (see the module notes).
+
+    Parameters
+    ----------
+    times_s : (N,) array
+        Estimate times [s], strictly increasing, N >= 2.
+
+    Returns
+    -------
+    (N + 1,) array
+        Midpoints between consecutive times, extended by half an interval at both ends [s].
+
+    Raises
+    ------
+    DataFormatError
+        If there are fewer than two times, or they are not finite and strictly increasing.
+    """
     t = np.asarray(times_s, dtype=np.float64)
     if t.ndim != 1 or t.size < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise DataFormatError(
@@ -244,8 +368,53 @@ def interval_bounds(times_s: ArrayLike) -> NDArray[np.float64]:
     return out
 
 
+def _inverse_spd(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Inverse of a symmetric positive definite matrix, through its correlation matrix.
+
+    Scaling by the diagonal first (Jacobi) keeps the inverse accurate when the variances
+    span many decades (a Doppler-only estimate: 1e-6 (m/s)^2 next to 1e6 (rad/s)^2).
+    """
+    d = np.sqrt(np.diag(matrix))
+    inv = np.linalg.inv(matrix / np.outer(d, d)) / np.outer(d, d)
+    return (inv + inv.T) / 2
+
+
+def apply_twist_prior(
+    twist: ArrayLike, covariance: ArrayLike, prior_covariance: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Fuse a twist estimate with a zero-mean Gaussian prior (information form).
+
+    Parameters
+    ----------
+    twist : (6,) array
+        Estimated twist (v [m/s], omega [rad/s]).
+    covariance : (6, 6) array
+        Its covariance, symmetric positive definite.
+    prior_covariance : (6,) or (6, 6) array
+        Covariance of the prior ``N(0, Sigma_0)``; a (6,) array is its diagonal [SI^2].
+
+    Returns
+    -------
+    twist : (6,) array
+        ``P (Sigma^-1 x)`` with ``P = (Sigma^-1 + Sigma_0^-1)^-1``.
+    covariance : (6, 6) array
+        ``P``. A component with a variance far above the prior's ends at the prior (value 0,
+        the prior's variance); one far below it is unchanged to first order.
+    """
+    x = np.asarray(twist, dtype=np.float64)
+    cov = np.asarray(covariance, dtype=np.float64)
+    prior = np.asarray(prior_covariance, dtype=np.float64)
+    prior = np.diag(prior) if prior.ndim == 1 else prior
+    info = _inverse_spd(cov)
+    post = _inverse_spd(info + _inverse_spd(prior))
+    return post @ (info @ x), post
+
+
 def make_steps(
-    estimates: Sequence[EgoMotion], extrinsics: ArrayLike | None = None, bridge_inflation: float = 10.0
+    estimates: Sequence[EgoMotion],
+    extrinsics: ArrayLike | None = None,
+    bridge_inflation: float = 10.0,
+    twist_prior_std: ArrayLike | None = None,
 ) -> list[RadarStep]:
     """Radar steps in the body frame from a sequence of ego-motion estimates.
 
@@ -254,6 +423,9 @@ def make_steps(
     estimates : sequence of EgoMotion, strictly increasing times, at least two and one valid.
     extrinsics : (4, 4) radar pose in the body frame; identity (body = radar) when None.
     bridge_inflation : factor on the covariance of a bridged interval.
+    twist_prior_std : (6,) standard deviations of a zero-mean prior on the body twist, fused
+        with each valid estimate (:func:`apply_twist_prior`, in the radar frame with the prior
+        mapped there, where the estimate's covariance is best conditioned); none when None.
 
     Returns
     -------
@@ -262,6 +434,16 @@ def make_steps(
     before and after it, and a covariance of ``bridge_inflation`` times their mean
     covariance plus the square of their difference; such a step has ``measured = False``.
     Does not modify its inputs.
+
+    Raises
+    ------
+    DataFormatError
+        If an item is not an :class:`~radar_odom.egomotion.base.EgoMotion` or the times are
+        not strictly increasing (at least two).
+    EstimationError
+        If no estimate is valid.
+    ConfigError
+        If ``extrinsics`` is not a rigid transform.
     """
     if not all(isinstance(e, EgoMotion) for e in estimates):
         raise DataFormatError("fusion: expected a sequence of EgoMotion")
@@ -270,13 +452,20 @@ def make_steps(
     valid = [bool(e.valid and np.all(np.isfinite(e.twist)) and np.all(np.isfinite(e.covariance))) for e in estimates]
     if not any(valid):
         raise EstimationError(f"fusion: expected at least one valid estimate, got 0 of {len(estimates)}")
+    prior_radar = None
+    if twist_prior_std is not None:  # the body prior seen from the radar: Ad(T_br)^-1 Sigma_0 Ad(T_br)^-T
+        a_inv = adjoint(np.linalg.inv(t_br))
+        prior_radar = a_inv @ np.diag(np.asarray(twist_prior_std, dtype=np.float64) ** 2) @ a_inv.T
     body: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = []
     for e, ok in zip(estimates, valid):
         if not ok:
             body.append(None)
             continue
         cov = (e.covariance + e.covariance.T) / 2 + _TWIST_VARIANCE_FLOOR * np.eye(6)
-        body.append(radar_to_body_twist(e.twist, cov, t_br))
+        twist_r = e.twist
+        if prior_radar is not None:  # in the radar frame, where the covariance is best conditioned
+            twist_r, cov = apply_twist_prior(twist_r, cov, prior_radar)
+        body.append(radar_to_body_twist(twist_r, cov, t_br))
     idx_valid = np.flatnonzero(valid)
     steps = []
     for k, item in enumerate(body):

@@ -32,6 +32,7 @@ import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from radar_odom.errors import EstimationError
 from radar_odom.fusion.base import FusionConfig, RadarStep, as_pose, register_backend
 from radar_odom.fusion.trajectory import Trajectory
 from radar_odom.motion import hat
@@ -60,17 +61,50 @@ _ISAM2_RELINEARIZE_THRESHOLD = 1e-3
 
 
 def X(k: int) -> int:
-    """Key of the pose at boundary ``k``."""
+    """Key of the pose at boundary ``k``.
+
+    Parameters
+    ----------
+    k : int
+        Boundary index, 0 .. N.
+
+    Returns
+    -------
+    int
+        GTSAM key ``symbol('x', k)``.
+    """
     return int(gtsam.symbol("x", k))
 
 
 def to_gtsam_twist(twist: ArrayLike) -> NDArray[np.float64]:
-    """(6,) GTSAM (omega, v) ordering of a (v, omega) twist (or back)."""
+    """(6,) GTSAM (omega, v) ordering of a (v, omega) twist (or back).
+
+    Parameters
+    ----------
+    twist : (6,) array
+        Twist (v [m/s], omega [rad/s]) or an increment [m, rad].
+
+    Returns
+    -------
+    (6,) array
+        ``SWAP @ twist``: (omega, v).
+    """
     return SWAP @ np.asarray(twist, dtype=np.float64)
 
 
 def to_gtsam_covariance(cov: ArrayLike) -> NDArray[np.float64]:
-    """(6, 6) covariance reordered between (v, omega) and (omega, v)."""
+    """(6, 6) covariance reordered between (v, omega) and (omega, v).
+
+    Parameters
+    ----------
+    cov : (6, 6) array
+        Covariance in one ordering.
+
+    Returns
+    -------
+    (6, 6) array
+        ``SWAP @ cov @ SWAP.T``, the other ordering (same units).
+    """
     return SWAP @ np.asarray(cov, dtype=np.float64) @ SWAP.T
 
 
@@ -89,6 +123,22 @@ def error_body_velocity(
 
     Jacobians: ``[[R^T V]_x, 0]`` (3, 6) with respect to the pose (GTSAM right perturbation,
     (omega, v) order) and ``R^T`` (3, 3) with respect to ``V``.
+
+    Parameters
+    ----------
+    measured_mps : (3,) array
+        Measured body velocity [m/s] (bound with :func:`functools.partial`).
+    this : gtsam.CustomFactor
+        The factor being evaluated (gives its keys).
+    values : gtsam.Values
+        Current estimates of the variables.
+    jacobians : list or None
+        Filled with one Jacobian per key when not None (GTSAM asks only when linearising).
+
+    Returns
+    -------
+    (3,) array
+        Error ``R^T V - v_measured`` [m/s].
     """
     pose = values.atPose3(this.keys()[0])
     vel = values.atVector(this.keys()[1])
@@ -109,6 +159,22 @@ def error_constant_twist(
 
     ``e = Log(X_0^-1 X_1) / dt_0 - Log(X_1^-1 X_2) / dt_1``; Jacobians by the chain rule
     through GTSAM's ``between`` and ``Logmap`` derivatives.
+
+    Parameters
+    ----------
+    dt_s : (float, float)
+        Lengths ``dt_0``, ``dt_1`` of the two intervals [s] (bound with :func:`functools.partial`).
+    this : gtsam.CustomFactor
+        The factor being evaluated (gives its keys).
+    values : gtsam.Values
+        Current estimates of the variables.
+    jacobians : list or None
+        Filled with one Jacobian per key when not None (GTSAM asks only when linearising).
+
+    Returns
+    -------
+    (6,) array
+        Error (omega [rad/s], v [m/s]) in GTSAM order.
     """
     keys = this.keys()
     x0, x1, x2 = (values.atPose3(k) for k in keys)
@@ -130,6 +196,22 @@ def error_nonholonomic(
     """Vehicle prior on two consecutive poses: body lateral and vertical mean velocity (2,).
 
     ``e = [Log(X_0^-1 X_1)]_{v_y, v_z} / dt`` (GTSAM tangent indices 4 and 5).
+
+    Parameters
+    ----------
+    dt_s : float
+        Length of the interval [s] (bound with :func:`functools.partial`).
+    this : gtsam.CustomFactor
+        The factor being evaluated (gives its keys).
+    values : gtsam.Values
+        Current estimates of the variables.
+    jacobians : list or None
+        Filled with one Jacobian per key when not None (GTSAM asks only when linearising).
+
+    Returns
+    -------
+    (2,) array
+        Mean body lateral and vertical velocity [m/s].
     """
     x0, x1 = (values.atPose3(k) for k in this.keys())
     ha, hb, hl = (np.zeros((6, 6), order="F") for _ in range(3))
@@ -141,20 +223,65 @@ def error_nonholonomic(
 
 
 def nonholonomic_factor(k0: int, k1: int, dt_s: float, config: FusionConfig) -> gtsam.CustomFactor:
-    """The vehicle prior of :func:`error_nonholonomic` with ``config.nonholonomic_std_mps``."""
+    """The vehicle prior of :func:`error_nonholonomic` with ``config.nonholonomic_std_mps``.
+
+    Parameters
+    ----------
+    k0, k1 : int
+        Keys of the two poses.
+    dt_s : float
+        Time between them [s].
+    config : FusionConfig
+        Gives ``nonholonomic_std_mps`` [m/s] (must not be None).
+
+    Returns
+    -------
+    gtsam.CustomFactor
+    """
     noise = gtsam.noiseModel.Isotropic.Sigma(2, float(config.nonholonomic_std_mps))
     return gtsam.CustomFactor(noise, [k0, k1], partial(error_nonholonomic, float(dt_s)))
 
 
 def radar_between_factor(k0: int, k1: int, step: RadarStep, config: FusionConfig) -> gtsam.BetweenFactorPose3:
-    """Radar ego-motion factor: relative pose ``Expmap([omega, v] dt)`` with ``dt^2``-scaled covariance."""
+    """Radar ego-motion factor: relative pose ``Expmap([omega, v] dt)`` with ``dt^2``-scaled covariance.
+
+    Parameters
+    ----------
+    k0, k1 : int
+        Keys of the poses at the step's start and end.
+    step : RadarStep
+        Body twist [m/s, rad/s], its covariance and length ``dt_s`` [s].
+    config : FusionConfig
+        Gives the robust loss (``robust``, ``robust_k``).
+
+    Returns
+    -------
+    gtsam.BetweenFactorPose3
+        Measured relative pose with covariance ``P Sigma P^T dt^2`` [rad^2, m^2] (plus a
+        floor of 1e-14).
+    """
     measured = gtsam.Pose3.Expmap(to_gtsam_twist(step.twist) * step.dt_s)
     cov = to_gtsam_covariance(step.covariance) * step.dt_s**2 + _POSE_VARIANCE_FLOOR * np.eye(6)
     return gtsam.BetweenFactorPose3(k0, k1, measured, _noise(cov, config, robust=True))
 
 
 def constant_twist_factor(keys: tuple[int, int, int], dt_s: tuple[float, float], config: FusionConfig) -> gtsam.CustomFactor:
-    """The motion prior on three consecutive poses (see :func:`error_constant_twist`)."""
+    """The motion prior on three consecutive poses (see :func:`error_constant_twist`).
+
+    Parameters
+    ----------
+    keys : (int, int, int)
+        Keys of ``X_{k-1}``, ``X_k``, ``X_{k+1}``.
+    dt_s : (float, float)
+        Lengths of the two intervals [s].
+    config : FusionConfig
+        Gives the twist random-walk densities ``twist_psd``.
+
+    Returns
+    -------
+    gtsam.CustomFactor
+        With standard deviations ``sqrt(q (dt_0 + dt_1) / 2)`` [rad/s, m/s].
+    """
     sigmas = np.sqrt(SWAP @ config.twist_psd * (dt_s[0] + dt_s[1]) / 2)
     return gtsam.CustomFactor(
         gtsam.noiseModel.Diagonal.Sigmas(sigmas), list(keys), partial(error_constant_twist, (float(dt_s[0]), float(dt_s[1])))
@@ -164,7 +291,25 @@ def constant_twist_factor(keys: tuple[int, int, int], dt_s: tuple[float, float],
 def body_velocity_factor(
     pose_key: int, vel_key: int, v_body_mps: ArrayLike, covariance: ArrayLike, config: FusionConfig
 ) -> gtsam.CustomFactor:
-    """Body-velocity factor (see :func:`error_body_velocity`) with a (3, 3) covariance."""
+    """Body-velocity factor (see :func:`error_body_velocity`) with a (3, 3) covariance.
+
+    Parameters
+    ----------
+    pose_key : int
+        Key of the Pose3.
+    vel_key : int
+        Key of the world-frame velocity (Vector3).
+    v_body_mps : (3,) array
+        Measured body velocity [m/s].
+    covariance : (3, 3) array
+        Its covariance [(m/s)^2].
+    config : FusionConfig
+        Gives the robust loss.
+
+    Returns
+    -------
+    gtsam.CustomFactor
+    """
     noise = _noise(np.asarray(covariance, dtype=np.float64), config, robust=True)
     return gtsam.CustomFactor(
         noise, [pose_key, vel_key], partial(error_body_velocity, np.asarray(v_body_mps, dtype=np.float64).copy())
@@ -172,7 +317,21 @@ def body_velocity_factor(
 
 
 def pose_prior(key: int, pose: NDArray[np.float64], config: FusionConfig) -> gtsam.PriorFactorPose3:
-    """Tight prior on the initial pose."""
+    """Tight prior on the initial pose.
+
+    Parameters
+    ----------
+    key : int
+        Key of the pose.
+    pose : (4, 4) array
+        Prior mean, body-to-world (translation [m]).
+    config : FusionConfig
+        Gives ``initial_pose_std`` [m and rad, isotropic].
+
+    Returns
+    -------
+    gtsam.PriorFactorPose3
+    """
     return gtsam.PriorFactorPose3(key, gtsam.Pose3(pose), gtsam.noiseModel.Isotropic.Sigma(6, config.initial_pose_std))
 
 
@@ -212,8 +371,55 @@ class _PoseGraph:
     def _trajectory(self, values: gtsam.Values, covariance: Any) -> Trajectory:
         n = len(self._times)
         poses = np.array([values.atPose3(X(k)).matrix() for k in range(n)])
-        covs = np.array([to_gtsam_covariance(covariance(X(k))) for k in range(n)]) if covariance else None
+        covs = None
+        if covariance:
+            try:
+                covs = np.array([to_gtsam_covariance(covariance(X(k))) for k in range(n)])
+            except RuntimeError:  # GTSAM finds the system too ill-conditioned for marginals
+                covs = None
         return Trajectory(np.array(self._times), poses, covs, self.name, np.array(self._bridged))
+
+
+_NO_PROGRESS_ERROR_PER_FACTOR = 10.0
+"""With more whitened error than this per factor at the start, a Levenberg-Marquardt run that
+accepts no step has failed (not converged): the start is far from any optimum."""
+
+
+def optimize_or_raise(
+    graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, params: gtsam.LevenbergMarquardtParams, name: str
+) -> gtsam.Values:
+    """Levenberg-Marquardt that refuses to hand back its start as a solution.
+
+    Parameters
+    ----------
+    graph : gtsam.NonlinearFactorGraph
+    initial : gtsam.Values
+        The start (dead reckoning of the radar steps).
+    params : gtsam.LevenbergMarquardtParams
+    name : str
+        Back-end name for the error message.
+
+    Returns
+    -------
+    gtsam.Values
+        The optimum.
+
+    Raises
+    ------
+    EstimationError
+        When LM accepts no step although the start's error is large (it then returns the start
+        unchanged, which would pass dead reckoning off as the smoothed solution). Seen when one
+        radar step claims a confident but wildly wrong rotation.
+    """
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
+    result = optimizer.optimize()
+    start = graph.error(initial)
+    if optimizer.iterations() == 0 and start > _NO_PROGRESS_ERROR_PER_FACTOR * max(graph.size(), 1):
+        raise EstimationError(
+            f"{name}: Levenberg-Marquardt found no step that lowers the error from its start "
+            f"({start:.3g} over {graph.size()} factors): the radar steps contradict the motion prior"
+        )
+    return result
 
 
 @register_backend("gtsam-batch")
@@ -225,6 +431,11 @@ class GraphBatch(_PoseGraph):
     initial_pose : (4, 4) body pose at the first boundary; identity when None.
     config : FusionConfig.
     covariances : compute per-pose marginal covariances (GTSAM Marginals).
+
+    Raises
+    ------
+    ConfigError
+        If ``initial_pose`` is not a rigid transform.
     """
 
     def __init__(
@@ -236,23 +447,47 @@ class GraphBatch(_PoseGraph):
         self.covariances = covariances
 
     def add(self, step: RadarStep) -> None:
-        """Append the step's factors; nothing is solved until :meth:`trajectory`."""
+        """Append the step's factors; nothing is solved until :meth:`trajectory`.
+
+        Parameters
+        ----------
+        step : RadarStep
+            The next interval (body twist [m/s, rad/s] and covariance).
+        """
         graph, values = self._new_factors(step)
         self.graph.push_back(graph)
         self.initial.insert(values)
 
     def optimize(self) -> gtsam.Values:
-        """The Levenberg-Marquardt solution from the dead-reckoning initial guess."""
+        """The Levenberg-Marquardt solution from the dead-reckoning initial guess.
+
+        Returns
+        -------
+        gtsam.Values
+            Pose3 of every boundary, keyed by :func:`X`.
+        """
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(_LM_MAX_ITERATIONS)
         params.setRelativeErrorTol(_LM_RELATIVE_TOL)
         params.setAbsoluteErrorTol(0.0)
-        return gtsam.LevenbergMarquardtOptimizer(self.graph, self.initial, params).optimize()
+        return optimize_or_raise(self.graph, self.initial, params, self.name)
 
     def trajectory(self) -> Trajectory:
-        """The smoothed trajectory (and marginal covariances when asked)."""
+        """The smoothed trajectory (and marginal covariances when asked).
+
+        Returns
+        -------
+        Trajectory
+            ``n_steps + 1`` poses; covariances (6, 6) in (v, omega) order
+            ([m^2, rad^2]) when ``covariances`` is set, else None.
+        """
         result = self.optimize()
-        cov = gtsam.Marginals(self.graph, result).marginalCovariance if self.covariances else None
+        cov = None
+        if self.covariances:
+            try:
+                cov = gtsam.Marginals(self.graph, result).marginalCovariance
+            except RuntimeError:  # too ill-conditioned for marginals: the poses, without covariances
+                cov = None
         return self._trajectory(result, cov)
 
 
@@ -262,6 +497,20 @@ class GraphIsam2(_PoseGraph):
 
     :meth:`latest_pose` is the online estimate after each update; :meth:`trajectory` the
     smoothed estimate of all poses so far, which matches the batch solution.
+
+    Parameters
+    ----------
+    initial_pose : (4, 4) array, optional
+        Body pose at the first boundary; identity when None.
+    config : FusionConfig, optional
+        Priors, noise densities and robust loss.
+    covariances : bool
+        Compute per-pose marginal covariances in :meth:`trajectory`.
+
+    Raises
+    ------
+    ConfigError
+        If ``initial_pose`` is not a rigid transform.
     """
 
     def __init__(
@@ -271,21 +520,38 @@ class GraphIsam2(_PoseGraph):
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(_ISAM2_RELINEARIZE_THRESHOLD)
         params.relinearizeSkip = 1
+        # QR rather than Cholesky: radar steps with weak rotation (Doppler-only estimates,
+        # sparse scenes) make the incremental normal equations too ill-conditioned for
+        # Cholesky, which GTSAM reports as an indeterminate system.
+        params.setFactorization("QR")
         self.isam = gtsam.ISAM2(params)
         self.covariances = covariances
 
     def add(self, step: RadarStep) -> None:
-        """Insert the step's factors and update the estimate."""
+        """Insert the step's factors and update the estimate.
+
+        Parameters
+        ----------
+        step : RadarStep
+            The next interval (body twist [m/s, rad/s] and covariance).
+        """
         graph, values = self._new_factors(step)
         self.isam.update(graph, values)
         self._guess = self.isam.calculateEstimatePose3(X(len(self._dts)))
 
     def latest_pose(self) -> NDArray[np.float64]:
-        """(4, 4) current estimate of the newest pose."""
+        """(4, 4) current estimate of the newest pose (body to world, translation [m])."""
         return self._guess.matrix()
 
     def trajectory(self) -> Trajectory:
-        """The current smoothed estimate of every pose (after two extra relinearising updates)."""
+        """The current smoothed estimate of every pose (after two extra relinearising updates).
+
+        Returns
+        -------
+        Trajectory
+            ``n_steps + 1`` poses; covariances (6, 6) in (v, omega) order when
+            ``covariances`` is set, else None.
+        """
         for _ in range(2):
             self.isam.update()
         cov = self.isam.marginalCovariance if self.covariances else None

@@ -30,6 +30,7 @@ from radar_odom.fusion.base import FusionConfig, RadarStep, as_pose, register_ba
 from radar_odom.fusion.graph import (
     X,
     body_velocity_factor,
+    optimize_or_raise,
     pose_prior,
     radar_between_factor,
     to_gtsam_covariance,
@@ -51,18 +52,46 @@ _DOUBLE_USE_INFLATION = 2.0
 
 
 def V(k: int) -> int:
-    """Key of the world velocity at boundary ``k``."""
+    """Key of the world velocity at boundary ``k``.
+
+    Parameters
+    ----------
+    k : int
+        Boundary index.
+
+    Returns
+    -------
+    int
+        GTSAM key ``symbol('v', k)``.
+    """
     return int(gtsam.symbol("v", k))
 
 
 def Bk(k: int) -> int:
-    """Key of the IMU bias at boundary ``k``."""
+    """Key of the IMU bias at boundary ``k``.
+
+    Parameters
+    ----------
+    k : int
+        Boundary index.
+
+    Returns
+    -------
+    int
+        GTSAM key ``symbol('b', k)``.
+    """
     return int(gtsam.symbol("b", k))
 
 
 @dataclass(frozen=True)
 class ImuNoise:
-    """Continuous-time IMU noise model (as in Kalibr / GTSAM)."""
+    """Continuous-time IMU noise model (as in Kalibr / GTSAM).
+
+    Raises
+    ------
+    ConfigError
+        If a field is not a finite positive number.
+    """
 
     accel_noise_density: float = 2e-3
     """Accelerometer white noise density [m/s^2/sqrt(Hz)]."""
@@ -85,7 +114,15 @@ class ImuNoise:
 
 @dataclass(frozen=True, eq=False)
 class ImuMeasurements:
-    """Body-frame IMU samples, each held constant until the next one."""
+    """Body-frame IMU samples, each held constant until the next one.
+
+    The arrays are stored read-only.
+
+    Raises
+    ------
+    DataFormatError
+        If there are fewer than two strictly increasing times or the samples are not (M, 3).
+    """
 
     times_s: NDArray[np.float64]
     """(M,) strictly increasing sample times [s]."""
@@ -147,7 +184,18 @@ def simulate_imu(
     rng : seeded generator.
     noise : sensor noise model; defaults when None.
     initial_bias : (6,) accelerometer then gyroscope bias at ``t_start_s``; zero when None.
-    gravity_mps2 : magnitude of gravity along world -z.
+    gravity_mps2 : magnitude of gravity along world -z [m/s^2].
+
+    Returns
+    -------
+    ImuMeasurements
+        Samples at ``t_start_s + i / rate_hz`` covering ``[t_start_s, t_end_s]``, with the
+        simulated biases in ``true_bias``.
+
+    Raises
+    ------
+    ConfigError
+        If ``rate_hz`` is not positive, ``t_end_s <= t_start_s``, or ``initial_bias`` is not (6,).
 
     Notes
     -----
@@ -186,7 +234,18 @@ def simulate_imu(
 
 
 def preintegration_params(imu: ImuMeasurements) -> gtsam.PreintegrationCombinedParams:
-    """GTSAM combined preintegration parameters from the sensor's noise model (z up)."""
+    """GTSAM combined preintegration parameters from the sensor's noise model (z up).
+
+    Parameters
+    ----------
+    imu : ImuMeasurements
+        Gives the gravity magnitude [m/s^2] and the noise densities and bias random walks.
+
+    Returns
+    -------
+    gtsam.PreintegrationCombinedParams
+        Covariances are the densities squared (continuous time).
+    """
     p = gtsam.PreintegrationCombinedParams.MakeSharedU(imu.gravity_mps2)
     nz = imu.noise
     p.setAccelerometerCovariance(nz.accel_noise_density**2 * np.eye(3))
@@ -204,7 +263,28 @@ def preintegrate(
     params: gtsam.PreintegrationCombinedParams,
     bias: gtsam.imuBias.ConstantBias | None = None,
 ) -> gtsam.PreintegratedCombinedMeasurements:
-    """Preintegrate the samples overlapping ``[t0_s, t1_s]`` (partial samples weighted by overlap)."""
+    """Preintegrate the samples overlapping ``[t0_s, t1_s]`` (partial samples weighted by overlap).
+
+    Parameters
+    ----------
+    imu : ImuMeasurements
+        Body-frame samples; sample i holds until the next (the last for one median period).
+    t0_s, t1_s : float
+        Interval to integrate over [s].
+    params : gtsam.PreintegrationCombinedParams
+        From :func:`preintegration_params`.
+    bias : gtsam.imuBias.ConstantBias, optional
+        Bias to preintegrate with; zero when None.
+
+    Returns
+    -------
+    gtsam.PreintegratedCombinedMeasurements
+
+    Raises
+    ------
+    DataFormatError
+        If the samples do not cover ``[t0_s, t1_s]``.
+    """
     ends = np.append(imu.times_s[1:], imu.times_s[-1] + imu.period_s)
     if t0_s < imu.times_s[0] - 1e-9 or t1_s > ends[-1] + 1e-9:
         raise DataFormatError(
@@ -231,9 +311,15 @@ class GraphImu:
     imu : body-frame IMU samples covering all boundaries.
     covariances : compute per-pose marginal covariances (left None when GTSAM reports the
         system as too ill-conditioned for Marginals, as on long runs with tiny bias random walks).
+
+    Raises
+    ------
+    ConfigError
+        If ``imu`` is not :class:`ImuMeasurements` or ``initial_pose`` is not a rigid transform.
     """
 
     name: ClassVar[str]
+    """Registered name, ``"gtsam-imu"``."""
 
     def __init__(
         self,
@@ -256,7 +342,19 @@ class GraphImu:
         self._guess = gtsam.Pose3(self._pose0)
 
     def add(self, step: RadarStep) -> None:
-        """Append the IMU factor of the interval and, for a valid step, the radar factors."""
+        """Append the IMU factor of the interval and, for a valid step, the radar factors.
+
+        Parameters
+        ----------
+        step : RadarStep
+            The next interval (body twist [m/s, rad/s] and covariance); the first step also
+            sets the priors on ``X_0``, ``V_0`` and ``B_0``.
+
+        Raises
+        ------
+        DataFormatError
+            If the IMU samples do not cover the interval.
+        """
         k = len(self._times) - 1 if self._times else 0
         if not self._times:
             self._times.append(step.t_start_s)
@@ -292,15 +390,28 @@ class GraphImu:
         self._bridged.append(not step.measured)
 
     def optimize(self) -> gtsam.Values:
-        """Levenberg-Marquardt solution from the radar dead-reckoning guess."""
+        """Levenberg-Marquardt solution from the radar dead-reckoning guess.
+
+        Returns
+        -------
+        gtsam.Values
+            Poses ``X(k)``, world velocities ``V(k)`` [m/s] and biases ``Bk(k)``.
+        """
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(100)
         params.setRelativeErrorTol(1e-12)
         params.setAbsoluteErrorTol(0.0)
-        return gtsam.LevenbergMarquardtOptimizer(self.graph, self.initial, params).optimize()
+        return optimize_or_raise(self.graph, self.initial, params, self.name)
 
     def trajectory(self) -> Trajectory:
-        """The smoothed body trajectory (and marginal pose covariances when asked)."""
+        """The smoothed body trajectory (and marginal pose covariances when asked).
+
+        Returns
+        -------
+        Trajectory
+            ``n_steps + 1`` poses; (6, 6) covariances in (v, omega) order, or None when not
+            asked or when GTSAM cannot compute the marginals.
+        """
         result = self.optimize()
         n = len(self._times)
         poses = np.array([result.atPose3(X(k)).matrix() for k in range(n)])
@@ -315,5 +426,11 @@ class GraphImu:
         return Trajectory(np.array(self._times), poses, covs, self.name, np.array(self._bridged))
 
     def biases(self) -> NDArray[np.float64]:
-        """(N, 6) estimated (accelerometer, gyroscope) biases of the last :meth:`trajectory` call."""
+        """(N, 6) estimated (accelerometer, gyroscope) biases of the last :meth:`trajectory` call.
+
+        Returns
+        -------
+        (N, 6) array
+            Accelerometer [m/s^2] then gyroscope [rad/s] bias at each boundary.
+        """
         return np.array([self.result.atConstantBias(Bk(k)).vector() for k in range(len(self._times))])
