@@ -6,6 +6,7 @@ Systems 2023) and fuses the estimates into trajectories.
 """
 
 from radar_odom.array import ArrayGeometry
+from radar_odom.egomotion.base import EgoMotion, estimate, make_estimator
 from radar_odom.errors import ConfigError, DataFormatError, EstimationError, RadarOdomError
 from radar_odom.frame import Frame, Truth
 from radar_odom.motion import ConstantTwistMotion, PiecewiseTwistTrajectory
@@ -20,6 +21,7 @@ __all__ = [
     "ConfigError",
     "ConstantTwistMotion",
     "DataFormatError",
+    "EgoMotion",
     "EstimationError",
     "Frame",
     "PiecewiseTwistTrajectory",
@@ -30,5 +32,7 @@ __all__ = [
     "SimulationConfig",
     "Truth",
     "draw_case_a",
+    "estimate",
+    "make_estimator",
     "simulate_frame",
 ]

@@ -23,6 +23,9 @@ from radar_odom.radar import RadarConfig
 
 __all__ = ["ArrayGeometry"]
 
+_APERTURE_TOLERANCE_M = 1e-6
+"""Singular values of the centred element positions below this [m] count as no extent."""
+
 
 def _as_positions(name: str, value: ArrayLike) -> NDArray[np.float64]:
     arr = np.array(value, dtype=np.float64)
@@ -40,6 +43,13 @@ class ArrayGeometry:
 
     Use the constructors :meth:`ura`, :meth:`mimo` and :meth:`from_virtual` rather than
     the fields directly. The arrays are stored read-only.
+
+    Raises
+    ------
+    ConfigError
+        If the positions are not finite (n, 3) arrays of the same shape, the time offsets
+        are not (n_virtual,) finite and non-negative, or ``grid_shape`` does not hold
+        ``n_virtual`` elements.
     """
 
     tx_positions_m: NDArray[np.float64]
@@ -89,6 +99,19 @@ class ArrayGeometry:
         return self.tx_positions_m + self.rx_positions_m
 
     @property
+    def aperture_rank(self) -> int:
+        """Dimensions the virtual elements span: 0 (one point), 1 (a line), 2 (a plane) or 3.
+
+        A 3-D direction (two angles) needs a rank of at least 2: a linear array measures one
+        direction cosine only. Elements closer than a micrometre to the best line count as on it.
+        """
+        pos = self.element_positions_m - self.element_positions_m.mean(axis=0)
+        if pos.shape[0] < 2:
+            return 0
+        sv = np.linalg.svd(pos, compute_uv=False)
+        return int(np.count_nonzero(sv > _APERTURE_TOLERANCE_M))
+
+    @property
     def is_tdm(self) -> bool:
         """True when the channels do not all sample at the same time."""
         return bool(np.any(self.channel_time_offsets_s != self.channel_time_offsets_s[0]))
@@ -118,7 +141,30 @@ class ArrayGeometry:
         channel_time_offsets_s: ArrayLike | None = None,
         grid_shape: tuple[int, int] | None = None,
     ) -> "ArrayGeometry":
-        """An array known by its virtual element positions only (TX at the origin)."""
+        """An array known by its virtual element positions only (TX at the origin).
+
+        Parameters
+        ----------
+        element_positions_m : (n_virtual, 3) array
+            Virtual element positions in the radar frame [m]; they become the receiver
+            positions, with every transmitter at the origin.
+        channel_time_offsets_s : (n_virtual,) array, optional
+            Time of each channel's chirp after the start of its chirp period [s]; zeros
+            (simultaneous channels) when None.
+        grid_shape : (int, int), optional
+            ``(n_azimuth, n_elevation)`` when the elements form a uniform rectangular grid
+            in the order of :meth:`ura`.
+
+        Returns
+        -------
+        ArrayGeometry
+
+        Raises
+        ------
+        ConfigError
+            If the positions are not a finite (n, 3) array, or the other arguments do not
+            match ``n_virtual``.
+        """
         rx = _as_positions("element_positions_m", element_positions_m)
         return cls(np.zeros_like(rx), rx, channel_time_offsets_s, grid_shape)
 
@@ -143,6 +189,16 @@ class ArrayGeometry:
             Element spacing d [m]; default half the wavelength of ``radar``.
         radar : RadarConfig, optional
             Gives the wavelength for the default spacing; default Table I.
+
+        Returns
+        -------
+        ArrayGeometry
+            ``n_azimuth * n_elevation`` virtual elements with ``grid_shape`` set.
+
+        Raises
+        ------
+        ConfigError
+            If a size is not a positive integer or ``spacing_m`` is not positive.
         """
         for name, value in (("n_azimuth", n_azimuth), ("n_elevation", n_elevation)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -177,6 +233,18 @@ class ArrayGeometry:
         radar : RadarConfig, optional
             With TDM, checks that the slots fit in its PRI (the channels' common slow-time
             period); the unambiguous velocity of such a radar is lambda / (4 pri_s).
+
+        Returns
+        -------
+        ArrayGeometry
+            ``n_tx * n_rx`` virtual channels, channel ``k * n_rx + r`` for TX k and RX r,
+            with ``grid_shape`` None.
+
+        Raises
+        ------
+        ConfigError
+            If the positions are not finite (n, 3) arrays, ``tdm_slot_s`` is not positive,
+            or the TDM slots do not fit in ``radar.pri_s``.
         """
         tx = _as_positions("tx_positions_m", tx_positions_m)
         rx = _as_positions("rx_positions_m", rx_positions_m)

@@ -42,3 +42,26 @@ def test_bad_arrays_raise():
         ArrayGeometry.ura(0, 8)
     with pytest.raises(ConfigError, match="channel_time_offsets_s"):
         ArrayGeometry.from_virtual(np.zeros((4, 3)), channel_time_offsets_s=[0, 1, 2])
+
+
+def test_aperture_rank_tells_lines_from_planes():
+    from radar_odom import ArrayGeometry
+
+    assert ArrayGeometry.ura(8, 8).aperture_rank == 2
+    line = ArrayGeometry.from_virtual([[0.0, 0.002 * k, 0.0] for k in range(8)])
+    assert line.aperture_rank == 1
+    assert ArrayGeometry.from_virtual([[0.0, 0.0, 0.0]] * 3).aperture_rank == 0
+
+
+def test_a_linear_array_is_refused_by_the_3d_estimators():
+    import numpy as np
+    import pytest
+
+    from radar_odom import ArrayGeometry, ConfigError, Frame, RadarConfig, estimate
+
+    radar = RadarConfig(n_samples=128)
+    line = ArrayGeometry.from_virtual([[0.0, 0.00195 * k, 0.0] for k in range(8)])
+    cube = np.ones((8, 256, 128), dtype=np.complex64)
+    for method in ("yuan", "modified-doa", "kellner"):
+        with pytest.raises(ConfigError, match="spans a plane"):
+            estimate(Frame(cube, radar, line), method=method)

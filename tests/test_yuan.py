@@ -235,3 +235,40 @@ def test_invalid_result_json_says_why(case_a):
     out = YuanEstimator().process_frame(Frame(cube, frame.radar, frame.array)).to_json()
     assert out["valid"] is False and "non-finite" in out["reason"]
     assert out["velocity_mps"] == [None, None, None]
+
+
+def test_doppler_gate_keeps_consistent_phase_velocities(case_a):
+    # Case A: phase and Doppler-bin velocities agree, the phase one (mm/s) is kept.
+    for frame, motion in case_a:
+        result = YuanEstimator().process_frame(frame)
+        assert result.diagnostics["velocity_source"] == "phase"
+        assert result.diagnostics["doppler_disagreement"] >= 0
+
+
+def test_doppler_gate_falls_back_to_the_doppler_velocity(case_a):
+    # A gate that nothing passes: the frame reports the Doppler-bin velocity, whose error
+    # is bounded by a fraction of a 64-chirp Doppler bin, with a covariance to match.
+    frame, motion = case_a[0]
+    strict = YuanEstimator(max_doppler_disagreement=1e-12, doppler_disagreement_floor_mps=0.0).process_frame(frame)
+    phase = YuanEstimator().process_frame(frame)
+    assert strict.valid and strict.diagnostics["velocity_source"] == "doppler"
+    bin_mps = frame.radar.velocity_resolution_mps(YuanConfig().group_length)
+    err = strict.velocity_mps - motion.velocity_mps
+    assert np.all(np.abs(err) < bin_mps / 10), err
+    assert np.all(np.abs(err) > 0)
+    assert np.trace(strict.covariance[:3, :3]) > 2 * np.trace(phase.covariance[:3, :3])
+    with pytest.raises(Exception, match="max_doppler_disagreement"):
+        YuanConfig(max_doppler_disagreement=-1.0)
+
+
+def test_an_implausible_rotation_is_reported_as_unobserved(case_a):
+    # A bound below the case-A rates (up to 0.26 rad/s) makes every fit "implausible":
+    # the velocity stays, the rotation claims nothing.
+    frame, motion = case_a[0]
+    normal = YuanEstimator().process_frame(frame)
+    capped = YuanEstimator(max_rate_radps=1e-6).process_frame(frame)
+    assert normal.diagnostics["rotation_observed"] and not capped.diagnostics["rotation_observed"]
+    np.testing.assert_array_equal(capped.velocity_mps, normal.velocity_mps)
+    np.testing.assert_array_equal(capped.angular_velocity_radps, np.zeros(3))
+    assert np.all(np.diag(capped.covariance)[3:] >= 1e6)
+    assert np.all(capped.covariance[:3, 3:] == 0)

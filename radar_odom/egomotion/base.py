@@ -13,7 +13,21 @@ from radar_odom.errors import ConfigError, DataFormatError
 from radar_odom.registry import registrar
 from radar_odom.frame import Frame
 
-__all__ = ["EgoMotion", "Estimator", "ESTIMATORS", "register_estimator", "make_estimator", "estimate", "build_config"]
+__all__ = [
+    "AXES",
+    "UNOBSERVED_VARIANCE",
+    "EgoMotion",
+    "Estimator",
+    "ESTIMATORS",
+    "register_estimator",
+    "make_estimator",
+    "estimate",
+    "build_config",
+]
+
+UNOBSERVED_VARIANCE = 1e6
+"""Variance given to a component an estimator does not observe [(m/s)^2 or (rad/s)^2]: its
+value is 0, and 1e6 (a standard deviation of 1000 m/s or rad/s) says it claims nothing."""
 
 AXES = ("vx", "vy", "vz", "wx", "wy", "wz")
 """Names of the six components, in the order of :attr:`EgoMotion.twist` and the covariance."""
@@ -25,6 +39,14 @@ class EgoMotion:
 
     An estimate that could not be made (too few detections, bad samples) has
     ``valid = False``, NaN velocities and an infinite covariance diagonal: it claims nothing.
+    The velocities are those of the paper's output (Algorithm 2, METHOD.md section 3,
+    step 7): (vx, vy, vz) from Eq. 27 and the angular rates from Eq. 30 (or a robust
+    replacement), in the radar frame. The arrays are stored read-only.
+
+    Raises
+    ------
+    ConfigError
+        If the vectors are not (3,) or the covariance is not (6, 6).
     """
 
     time_s: float
@@ -63,17 +85,34 @@ class EgoMotion:
 
     @property
     def twist(self) -> NDArray[np.float64]:
-        """(6,) (vx, vy, vz, wx, wy, wz)."""
+        """(6,) (vx, vy, vz [m/s], wx, wy, wz [rad/s])."""
         return np.concatenate([self.velocity_mps, self.angular_velocity_radps])
 
     @property
     def std(self) -> NDArray[np.float64]:
-        """(6,) standard deviations from the covariance diagonal."""
+        """(6,) standard deviations from the covariance diagonal ([m/s] x 3, [rad/s] x 3)."""
         return np.sqrt(np.diag(self.covariance))
 
     @classmethod
     def invalid(cls, time_s: float, n_detections: int, reason: str, method: str = "") -> "EgoMotion":
-        """A result that claims nothing: NaN estimates, infinite variances."""
+        """A result that claims nothing: NaN estimates, infinite variances.
+
+        Parameters
+        ----------
+        time_s : float
+            Time the estimate would refer to [s].
+        n_detections : int
+            Number of cells that were available.
+        reason : str
+            Why no estimate was made; stored as ``diagnostics["reason"]``.
+        method : str
+            Registered name of the estimator.
+
+        Returns
+        -------
+        EgoMotion
+            With ``valid = False``, NaN velocities and covariance ``diag(inf)``.
+        """
         return cls(
             time_s,
             np.full(3, np.nan),
@@ -87,7 +126,23 @@ class EgoMotion:
 
     def to_json(self, truth_velocity: ArrayLike | None = None, truth_angular: ArrayLike | None = None) -> dict[str, Any]:
         """JSON-ready dict; non-finite numbers become None. An invalid result adds ``reason``;
-        with truth, ``error`` (estimate - truth) is added."""
+        with truth, ``error`` (estimate - truth) is added.
+
+        Parameters
+        ----------
+        truth_velocity : (3,) array, optional
+            True velocity [m/s].
+        truth_angular : (3,) array, optional
+            True angular velocity [rad/s]; ``error`` is added only when both are given.
+
+        Returns
+        -------
+        dict
+            Keys ``time_s``, ``method``, ``velocity_mps`` (3 floats), ``angular_velocity_radps``
+            (3 floats), ``covariance`` (6 x 6 nested lists), ``valid``, ``n_detections``, and
+            optionally ``reason`` and ``error`` (``velocity_mps``, ``angular_velocity_radps``).
+            Diagnostics are not included.
+        """
 
         def clean(a: NDArray[np.float64]) -> Any:
             return [clean(x) for x in a] if np.ndim(a) else (float(a) if np.isfinite(a) else None)
@@ -113,12 +168,29 @@ class EgoMotion:
 
 @runtime_checkable
 class Estimator(Protocol):
-    """A per-frame ego-motion estimator."""
+    """A per-frame ego-motion estimator.
+
+    Implementations register under :attr:`name` with :data:`register_estimator`, take their
+    configuration as a config object or keyword options, and never modify the frame.
+    """
 
     name: ClassVar[str]
+    """Registered name (set by :data:`register_estimator`)."""
 
     def process_frame(self, frame: Frame) -> EgoMotion:
-        """Estimate the radar's motion over one frame."""
+        """Estimate the radar's motion over one frame.
+
+        Parameters
+        ----------
+        frame : Frame
+            Raw cube (n_virtual, n_chirps, n_samples) with its radar and array.
+
+        Returns
+        -------
+        EgoMotion
+            Velocity [m/s] and angular velocity [rad/s] in the radar frame, or an invalid
+            result when the frame cannot be estimated.
+        """
         ...
 
 
@@ -136,6 +208,28 @@ def build_config(owner: str, config_type: Callable[..., C], config: C | None, op
     """An estimator's config from either a config object or keyword options (not both).
 
     Raises :class:`ConfigError` naming ``owner`` for both at once or for unknown options.
+
+    Parameters
+    ----------
+    owner : str
+        Name used in error messages (e.g. the estimator's class name).
+    config_type : callable
+        The config class, called as ``config_type(**options)``.
+    config : config_type instance or None
+        A ready config; returned unchanged when given.
+    options : mapping of str to any
+        Keyword options for ``config_type``.
+
+    Returns
+    -------
+    config_type instance
+        ``config`` if given, else ``config_type(**options)`` (the defaults when empty).
+
+    Raises
+    ------
+    ConfigError
+        If both ``config`` and ``options`` are given, an option is unknown (a ``TypeError``
+        from ``config_type``), or the config's own validation fails.
     """
     if config is not None and options:
         raise ConfigError(f"{owner}: give either config or keyword options, not both")
@@ -156,7 +250,26 @@ def _load_builtin() -> None:
 
 
 def make_estimator(name: str, **options: Any) -> Estimator:
-    """An estimator instance by registered name, with its config options as keywords."""
+    """An estimator instance by registered name, with its config options as keywords.
+
+    Parameters
+    ----------
+    name : str
+        Registered name: ``"yuan"``, ``"yuan-pattern-search"``, ``"yuan-paper"``,
+        ``"modified-doa"``, ``"kellner"``, ``"kellner-2d"``, ``"ndt"`` or one registered by
+        the user.
+    **options
+        Passed to the estimator's constructor (its config fields, or ``config=``).
+
+    Returns
+    -------
+    Estimator
+
+    Raises
+    ------
+    ConfigError
+        If ``name`` is not registered or an option is invalid.
+    """
     _load_builtin()
     if name not in ESTIMATORS:
         raise ConfigError(f"unknown estimator {name!r}; registered: {', '.join(sorted(ESTIMATORS))}")
@@ -174,6 +287,18 @@ def estimate(frame: Frame, method: str = "yuan", **options: Any) -> EgoMotion:
         Registered estimator name (``yuan`` by default).
     **options
         The estimator's configuration fields.
+
+    Returns
+    -------
+    EgoMotion
+        Velocity [m/s] and angular velocity [rad/s] of the radar in its own frame.
+
+    Raises
+    ------
+    DataFormatError
+        If ``frame`` is not a :class:`~radar_odom.frame.Frame`.
+    ConfigError
+        If ``method`` is not registered or an option is invalid.
     """
     if not isinstance(frame, Frame):
         raise DataFormatError(f"estimate: expected a Frame, got {type(frame).__name__}")

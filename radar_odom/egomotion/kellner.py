@@ -28,7 +28,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from radar_odom.egomotion.base import EgoMotion, build_config, register_estimator
+from radar_odom.egomotion.base import UNOBSERVED_VARIANCE, EgoMotion, build_config, register_estimator
 from radar_odom.egomotion.pointcloud import PointCloud, PointCloudConfig, point_cloud_from_frame
 from radar_odom.egomotion.robust import RobustFit, least_squares
 from radar_odom.egomotion.yuan import CellExtractionError
@@ -46,9 +46,7 @@ __all__ = [
     "partial_ego_motion",
 ]
 
-UNOBSERVED_VARIANCE = 1e6
-"""Variance given to a component an estimator does not observe [(m/s)^2 or (rad/s)^2]: its
-value is 0, and 1e6 (a standard deviation of 1000 m/s or rad/s) says it claims nothing."""
+
 
 _REFITS = 10
 """Least-squares passes at most, each re-selecting the inliers with the previous solution."""
@@ -70,6 +68,12 @@ class RansacConfig:
     confidence at the same share, so by default (``max_iterations=None``) the cap is derived
     from ``confidence`` and ``design_inlier_share``: 10 planar, 18 in 3-D. With a fixed 10, a
     3-D fit misses the static set in about 9 % of scans with 40 % movers among the detections.
+
+    Raises
+    ------
+    ConfigError
+        If a probability is not in (0, 1), ``max_iterations`` is not a positive integer or
+        None, a threshold is not positive and finite, or ``seed`` is negative.
     """
 
     confidence: float = 0.99
@@ -113,7 +117,19 @@ class RansacConfig:
             raise ConfigError(f"RansacConfig.seed must be a non-negative integer, got {self.seed!r}")
 
     def iterations(self, set_size: int) -> int:
-        """Cap on the minimal sets of ``set_size`` points (see ``max_iterations``)."""
+        """Cap on the minimal sets of ``set_size`` points (see ``max_iterations``).
+
+        Parameters
+        ----------
+        set_size : int
+            Points per minimal set s: 2 for the planar model, 3 in 3-D.
+
+        Returns
+        -------
+        int
+            ``max_iterations`` if set, else ``ceil(log(1 - p) / log(1 - w^s))`` with
+            p = ``confidence`` and w = ``design_inlier_share`` (at least 1).
+        """
         if self.max_iterations is not None:
             return self.max_iterations
         return max(
@@ -124,7 +140,24 @@ class RansacConfig:
         )
 
     def threshold_mps(self, velocity_resolution_mps: float | None) -> float:
-        """The inlier threshold [m/s] for data with this Doppler bin (None: unknown)."""
+        """The inlier threshold [m/s] for data with this Doppler bin (None: unknown).
+
+        Parameters
+        ----------
+        velocity_resolution_mps : float or None
+            Doppler bin ``lambda / (2 N T)`` of the data [m/s]; None when unknown.
+
+        Returns
+        -------
+        float
+            ``inlier_threshold_mps`` if set, else ``inlier_threshold_bins * velocity_resolution_mps``
+            [m/s].
+
+        Raises
+        ------
+        ConfigError
+            If no explicit threshold is set and ``velocity_resolution_mps`` is None.
+        """
         if self.inlier_threshold_mps is not None:
             return float(self.inlier_threshold_mps)
         if velocity_resolution_mps is None:
@@ -176,6 +209,8 @@ def ransac_doppler_fit(
     ------
     EstimationError
         Fewer than p + 1 points, every minimal set degenerate, or fewer than p + 1 inliers.
+    DataFormatError
+        ``design`` is not (k, p) or ``radial_velocity_mps`` is not (k,).
     """
     a = np.asarray(design, dtype=np.float64)
     vr = np.asarray(radial_velocity_mps, dtype=np.float64)
@@ -252,10 +287,10 @@ def partial_ego_motion(
     values : (m,) sequence
         Estimates of the observed components, in the order of ``observed``.
     covariance : (m, m) array
-        Their covariance.
+        Their covariance, in the squared units of the components ([m/s]^2, [rad/s]^2).
     observed : sequence of int
         Indices into (vx, vy, vz, wx, wy, wz) of the estimated components.
-    n_detections, method, diagnostics
+    n_detections, method, diagnostics : int, str, mapping
         As :class:`EgoMotion`.
 
     Returns
@@ -274,7 +309,13 @@ def partial_ego_motion(
 
 @dataclass(frozen=True)
 class KellnerConfig:
-    """Settings of :class:`KellnerEstimator`."""
+    """Settings of :class:`KellnerEstimator`.
+
+    Raises
+    ------
+    ConfigError
+        If ``model`` is unknown, a sub-config has the wrong type, or ``min_points < 3``.
+    """
 
     model: Literal["3d", "2d"] = "3d"
     """``3d``: fit (vx, vy, vz) from azimuth and elevation; ``2d``: Kellner's planar model, fit
@@ -312,6 +353,35 @@ def fit_point_cloud(
 
     Returns an invalid :class:`EgoMotion` (not an exception) when the cloud is too small or
     no consensus is found.
+
+    Parameters
+    ----------
+    cloud : PointCloud
+        k detections with azimuth, elevation [rad] and radial velocity [m/s].
+    model : {"3d", "2d"}
+        ``"3d"``: fit (vx, vy, vz) to ``v_r = -u . v``; ``"2d"``: Kellner's planar
+        ``v_r = -(vx cos(theta) + vy sin(theta))``, fit (vx, vy).
+    ransac : RansacConfig
+        Confidence, iteration cap, inlier threshold and seed.
+    min_points : int
+        Fewer points in the cloud give an invalid result.
+    method : str
+        Name stored in the result's ``method``.
+
+    Returns
+    -------
+    EgoMotion
+        At ``cloud.time_s``: the fitted velocity [m/s] with its covariance; the angular
+        velocity (and vz for ``"2d"``) 0 with variance :data:`UNOBSERVED_VARIANCE`.
+        ``diagnostics`` holds the inlier count, RANSAC iterations and threshold [m/s].
+
+    Raises
+    ------
+    DataFormatError
+        If ``cloud`` is not a :class:`~radar_odom.egomotion.pointcloud.PointCloud`.
+    ConfigError
+        If the inlier threshold cannot be derived (no explicit threshold and no
+        ``cloud.velocity_resolution_mps``).
     """
     if not isinstance(cloud, PointCloud):
         raise DataFormatError(f"expected a PointCloud, got {type(cloud).__name__}")
@@ -350,8 +420,19 @@ class KellnerEstimator:
     Parameters
     ----------
     config : KellnerConfig, optional
+        Settings; default :class:`KellnerConfig()` with ``model = DEFAULT_MODEL``.
     **options
         Fields of :class:`KellnerConfig`, as an alternative to ``config``.
+
+    Raises
+    ------
+    ConfigError
+        If both ``config`` and ``options`` are given or an option is invalid.
+
+    References
+    ----------
+    .. [1] D. Kellner, M. Barjenbruch, J. Klappstein, J. Dickmann, K. Dietmayer, "Instantaneous
+       ego-motion estimation using Doppler radar", IEEE ITSC 2013, pp. 869-874.
     """
 
     DEFAULT_MODEL: ClassVar[Literal["3d", "2d"]] = "3d"
@@ -365,7 +446,26 @@ class KellnerEstimator:
         self.config = build_config(type(self).__name__, KellnerConfig, config, merged)
 
     def process_frame(self, frame: Frame) -> EgoMotion:
-        """Point cloud of the frame (FFT, CFAR, angles, sub-bin Doppler), then :meth:`process_point_cloud`."""
+        """Point cloud of the frame (FFT, CFAR, angles, sub-bin Doppler), then :meth:`process_point_cloud`.
+
+        Parameters
+        ----------
+        frame : Frame
+            Raw cube with its radar and array.
+
+        Returns
+        -------
+        EgoMotion
+            As :meth:`process_point_cloud`; invalid (with the time of the group's centre)
+            when no point cloud can be made.
+
+        Raises
+        ------
+        DataFormatError
+            If ``frame`` is not a :class:`~radar_odom.frame.Frame`.
+        ConfigError
+            If the configured chirp group does not fit in the frame.
+        """
         try:
             cloud = point_cloud_from_frame(frame, self.config.point_cloud)
         except CellExtractionError as exc:
@@ -375,7 +475,26 @@ class KellnerEstimator:
         return self.process_point_cloud(cloud)
 
     def process_point_cloud(self, cloud: PointCloud) -> EgoMotion:
-        """Velocity from one point cloud (a user's own, or one from :func:`point_cloud_from_frame`)."""
+        """Velocity from one point cloud (a user's own, or one from :func:`point_cloud_from_frame`).
+
+        Parameters
+        ----------
+        cloud : PointCloud
+            k detections; see :func:`fit_point_cloud`.
+
+        Returns
+        -------
+        EgoMotion
+            Velocity [m/s] (vz unobserved for the planar model), angular velocity unobserved;
+            invalid when there are fewer than ``min_points`` points or no consensus.
+
+        Raises
+        ------
+        DataFormatError
+            If ``cloud`` is not a :class:`~radar_odom.egomotion.pointcloud.PointCloud`.
+        ConfigError
+            If the inlier threshold cannot be derived from the cloud.
+        """
         cfg = self.config
         return fit_point_cloud(cloud, cfg.model, cfg.ransac, cfg.min_points, self.name)
 

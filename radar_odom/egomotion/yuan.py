@@ -24,7 +24,7 @@ from radar_odom.array import ArrayGeometry
 from radar_odom.dsp.angles import AngleConfig, estimate_angles, steering_vectors
 from radar_odom.dsp.cfar import CfarConfig, ca_cfar_2d, suppress_sidelobes
 from radar_odom.dsp.range_doppler import effective_carrier_hz, interpolate_peaks, range_profiles, reference_spectrum
-from radar_odom.egomotion.base import EgoMotion, build_config, register_estimator
+from radar_odom.egomotion.base import UNOBSERVED_VARIANCE, EgoMotion, build_config, register_estimator
 from radar_odom.egomotion.robust import RobustFit, plain_linear_fit, robust_linear_fit
 from radar_odom.egomotion.rotation import direction_rate_system, kabsch, skew
 from radar_odom.egomotion.translation import (
@@ -68,7 +68,14 @@ _DEAD_CHANNEL_POWER = 1e-6
 
 @dataclass(frozen=True)
 class YuanConfig:
-    """Settings of the proposed estimator."""
+    """Settings of the proposed estimator.
+
+    Raises
+    ------
+    ConfigError
+        If a count is not a positive integer, ``min_detections < 4``, or a choice field holds
+        an unknown value.
+    """
 
     group_length: int = 64
     """Chirps per group, N_l."""
@@ -134,6 +141,23 @@ class YuanConfig:
     one from its own interpolated Doppler bin (a tenth of a 64-chirp bin)."""
     fine_threshold_mps: float = 0.03
     """RANSAC inlier threshold of the phase-difference velocity fit [m/s]."""
+    max_doppler_disagreement: float | None = 25.0
+    """Largest squared Mahalanobis distance between the phase-difference velocity and the
+    Doppler-bin velocity (with the sum of their covariances) for the phase velocity to be
+    kept, unless they are also within ``doppler_disagreement_floor_mps`` of each other;
+    beyond both, the frame
+    reports the Doppler-bin velocity and ``diagnostics["velocity_source"] = "doppler"``.
+    25 is far in the tail of chi^2(3) (p ~ 2e-5). None turns the gate off."""
+    max_rate_radps: float | None = 10.0
+    """A fitted rotation rate above this about any axis [rad/s] marks the rotation fit as
+    failed: the frame reports its velocity, angular velocity 0 and a variance of
+    :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE` (``diagnostics["rotation_observed"]
+    = False``). 10 rad/s turns the line of sight by 0.04 rad between the default groups, far
+    beyond road vehicles; None keeps every fit."""
+    doppler_disagreement_floor_mps: float = 0.15
+    """Phase and Doppler-bin velocities closer than this [m/s] always pass the gate above: the
+    sub-bin Doppler of a 64-chirp group has a bias of a few cm/s that its covariance does not
+    carry (in sparse scenes the gate would otherwise reject good phase velocities)."""
     seed: int = 0
     """Seed of the random minimal sets (results are reproducible)."""
 
@@ -146,6 +170,16 @@ class YuanConfig:
             raise ConfigError(f"YuanConfig.first_group must be a non-negative integer, got {self.first_group!r}")
         if self.separation is not None and (not isinstance(self.separation, int) or self.separation < 1):
             raise ConfigError(f"YuanConfig.separation must be a positive integer or None, got {self.separation!r}")
+        if self.max_doppler_disagreement is not None and not (
+            isinstance(self.max_doppler_disagreement, (int, float)) and self.max_doppler_disagreement > 0
+        ):
+            raise ConfigError(
+                f"YuanConfig.max_doppler_disagreement must be a positive number or None, got {self.max_doppler_disagreement!r}"
+            )
+        if self.max_rate_radps is not None and not (
+            isinstance(self.max_rate_radps, (int, float)) and self.max_rate_radps > 0
+        ):
+            raise ConfigError(f"YuanConfig.max_rate_radps must be a positive number or None, got {self.max_rate_radps!r}")
         if self.min_detections < 4:
             raise ConfigError(f"YuanConfig.min_detections must be at least 4, got {self.min_detections}")
         for name, choices in (
@@ -181,7 +215,23 @@ class YuanConfig:
         )
 
     def groups(self, n_chirps: int) -> tuple[int, int]:
-        """(u0, u1) for a frame of ``n_chirps`` chirps; raises if they do not fit."""
+        """(u0, u1) for a frame of ``n_chirps`` chirps; raises if they do not fit.
+
+        Parameters
+        ----------
+        n_chirps : int
+            Chirps per frame, L_d.
+
+        Returns
+        -------
+        (int, int)
+            First chirps u0 < u1 of the two groups (METHOD.md section 3, step 1).
+
+        Raises
+        ------
+        ConfigError
+            If ``u1 - u0 < 1`` or the second group runs past the frame (``u1 + N_l > n_chirps``).
+        """
         u0 = self.first_group
         sep = n_chirps - self.group_length - u0 if self.separation is None else self.separation
         u1 = u0 + sep
@@ -195,7 +245,11 @@ class YuanConfig:
 
 @dataclass(frozen=True, eq=False)
 class CellMeasurements:
-    """What the estimator measured in each detected cell (exposed for inspection and plots)."""
+    """What the estimator measured in each detected cell (exposed for inspection and plots).
+
+    k cells that passed the Doppler gate; ``u . v`` is the projection of the radar's velocity
+    on the cell's direction (minus its radial velocity).
+    """
 
     range_bins: NDArray[np.int64]
     """(k,) detected range bin."""
@@ -204,13 +258,13 @@ class CellMeasurements:
     ranges_m: NDArray[np.float64]
     """(k,) interpolated range at the midpoint, from the phase centre [m]."""
     directions0: NDArray[np.float64]
-    """(k, 3) direction at group u0."""
+    """(k, 3) unit direction at group u0 (Eq. 22-24)."""
     directions1: NDArray[np.float64]
-    """(k, 3) direction at group u1."""
+    """(k, 3) unit direction at group u1 (Eq. 22-24)."""
     coarse_mps: NDArray[np.float64]
     """(k,) u . v from the interpolated Doppler bin [m/s]."""
     fine_mps: NDArray[np.float64]
-    """(k,) u . v from the phase difference, ambiguity resolved [m/s]."""
+    """(k,) u . v from the phase difference (Eq. 25), ambiguity resolved [m/s]."""
     velocity_inliers: NDArray[np.bool_]
     """(k,) cells in the final velocity fit."""
     rotation_inliers: NDArray[np.bool_]
@@ -223,6 +277,12 @@ class CellConfig:
 
     The proposed estimator's are :attr:`YuanConfig.cells`; the baselines that share its
     detections (point clouds, modified DOA) take the same defaults.
+
+    Raises
+    ------
+    ConfigError
+        If ``window`` is unknown, a count is out of range, or ``cfar`` / ``angles`` have the
+        wrong type.
     """
 
     window: Literal["none", "hann"] = "hann"
@@ -265,7 +325,15 @@ class CellConfig:
 
 
 class CellExtractionError(EstimationError):
-    """A frame gave no usable set of cells; ``n_detections`` says how many there were."""
+    """A frame gave no usable set of cells; ``n_detections`` says how many there were.
+
+    Parameters
+    ----------
+    message : str
+        What went wrong.
+    n_detections : int
+        Number of detections (or usable cells) there were; stored as ``n_detections``.
+    """
 
     def __init__(self, message: str, n_detections: int) -> None:
         super().__init__(message)
@@ -361,7 +429,10 @@ def measure_cells(
         Fewer than 3 live channels, non-finite samples, or fewer than ``min_detections``
         detections or cells with valid angles.
     ConfigError
-        Groups that do not fit in the frame.
+        Groups that do not fit in the frame, an empty ``starts``, or a ``config`` that is not
+        a :class:`CellConfig`.
+    DataFormatError
+        ``frame`` is not a :class:`~radar_odom.frame.Frame`.
     """
     if not isinstance(frame, Frame):
         raise DataFormatError(f"measure_cells: expected a Frame, got {type(frame).__name__}")
@@ -388,10 +459,17 @@ def _measure_cells(
 ) -> DetectedCells:
     """:func:`measure_cells` with a stage timer."""
     radar = frame.radar
+    if frame.array.aperture_rank < 2:
+        raise ConfigError(
+            "3-D directions need a virtual array that spans a plane (two angles); got elements "
+            f"spanning {frame.array.aperture_rank} dimension(s): a linear array measures one direction cosine"
+        )
     # 0. Dead channels are left out.
     cube, array = _drop_dead_channels(frame.cube, frame.array)
     if array is None:
         raise CellExtractionError("fewer than 3 live channels", 0)
+    if array.aperture_rank < 2:
+        raise CellExtractionError("the live channels are collinear: no 3-D directions", 0)
 
     # 1-2. Range-Doppler spectra of the groups (Eq. 13), fast time for every channel.
     profiles = [range_profiles(cube, radar, start, length, cfg.window) for start in starts]
@@ -482,8 +560,28 @@ class YuanEstimator:
     Parameters
     ----------
     config : YuanConfig, optional
+        Settings; default :class:`YuanConfig()`.
     **options
         Fields of :class:`YuanConfig`, as an alternative to ``config``.
+
+    Attributes
+    ----------
+    config : YuanConfig
+        The settings in use.
+    last_cells : CellMeasurements or None
+        Per-cell measurements of the last valid estimate made by :meth:`process_frame`
+        (None after an invalid one).
+
+    Raises
+    ------
+    ConfigError
+        If both ``config`` and ``options`` are given or an option is invalid.
+
+    References
+    ----------
+    .. [1] S. Yuan, S. Zhu, F. Fioranelli, A. G. Yarovoy, "3-D Ego-Motion Estimation Using
+       Multi-Channel FMCW Radar", IEEE Trans. Radar Systems, vol. 1, pp. 368-381, 2023,
+       Section III, Algorithm 2.
     """
 
     def __init__(self, config: YuanConfig | None = None, **options: Any) -> None:
@@ -497,6 +595,36 @@ class YuanEstimator:
         estimate's velocity uncertainty exceeds ``auto_window_max_std_mps`` (dense scenes,
         where the wider main lobes merge cells), also without a window; the estimate with
         the smaller velocity covariance is returned (``diagnostics["window"]`` says which).
+
+        Parameters
+        ----------
+        frame : Frame
+            Raw cube (n_virtual, n_chirps, n_samples) with its radar and array.
+
+        Returns
+        -------
+        EgoMotion
+            ``velocity_mps`` (vx, vy, vz) [m/s] and ``angular_velocity_radps`` (pitch, roll,
+            yaw rate) [rad/s] in the radar frame, at the midpoint between the two groups'
+            centres, with a (6, 6) covariance; ``diagnostics`` holds the inlier counts, the
+            groups (u0, u1), the window and the time per stage. Invalid when too few cells
+            are usable.
+
+        Raises
+        ------
+        ConfigError
+            If the chirp groups of the configuration do not fit in the frame's chirps.
+
+        Notes
+        -----
+        Steps (METHOD.md section 3): chirp groups at u0 and u1; range-Doppler spectra
+        (Eq. 13); CA-CFAR on the reference channel at u0, one synthetic target per cell
+        (Eq. 15); angles per cell in both groups (Eq. 22-24); a coarse velocity from the
+        Doppler bins that fixes the integer cycles; phase differences ``P = Z(u1) / Z(u0)``
+        (Eq. 25) fitted to the model of Eq. 26 by least squares (or pattern search) for
+        (vx, vy, vz) (Eq. 27); rotation by Kabsch on the Eq. 28 points with Eq. 29-30, or by
+        the robust direction-rate fit (``rotation="direction-rates"``). Translation and
+        rotation are each corrected with the other twice.
         """
         cfg = self.config
         if cfg.window != "auto":
@@ -581,23 +709,59 @@ class YuanEstimator:
                     u, centre, velocity, omega, dt, rng, vfit.inliers,
                 )
                 clock.lap("rotation")
+            # 6c. The phase-difference velocity must agree with the Doppler bins' (a frame-level
+            # gate): in dense scenes a handful of cells can agree on a wrong velocity and claim
+            # millimetres per second. Then the frame's velocity is the Doppler one (and its
+            # covariance), and the rotation is fitted again with it.
+            velocity_source = "phase"
+            v_cov, v_inliers, v_sigma = vfit.covariance, vfit.inliers, vfit.sigma
+            gap = velocity - coarse_fit.x
+            gap_m2 = float(gap @ np.linalg.solve(coarse_fit.covariance + vfit.covariance, gap))
+            if (
+                cfg.max_doppler_disagreement is not None
+                and gap_m2 > cfg.max_doppler_disagreement
+                and float(np.linalg.norm(gap)) > cfg.doppler_disagreement_floor_mps
+            ):
+                velocity_source = "doppler"
+                velocity, v_cov, v_sigma = coarse_fit.x, coarse_fit.covariance, coarse_fit.sigma
+                v_inliers = coarse_fit.inliers[keep]
+                if np.count_nonzero(v_inliers) < cfg.min_inliers:
+                    raise EstimationError(
+                        f"the phase velocity disagrees with the Doppler bins (squared distance {gap_m2:.0f}) "
+                        f"and only {np.count_nonzero(v_inliers)} cells back the Doppler one"
+                    )
+                omega, omega_cov, omega_v, rot_inliers = self._rotation(
+                    dirs0, dirs1, rb0 * radar.range_resolution_m, rb1 * radar.range_resolution_m,
+                    u, centre, velocity, np.zeros(3), dt, rng, v_inliers,
+                )
         except EstimationError as exc:
             return EgoMotion.invalid(t_mid, int(m.size), str(exc), self.name)
 
         # 7. Covariance: translation from its residuals; rotation from its own residuals plus
         # what the velocity's uncertainty propagates into it.
         cov = np.zeros((6, 6))
-        cov[:3, :3] = vfit.covariance
-        cov[3:, 3:] = omega_cov + omega_v @ vfit.covariance @ omega_v.T
-        cov[3:, :3] = omega_v @ vfit.covariance
+        cov[:3, :3] = v_cov
+        cov[3:, 3:] = omega_cov + omega_v @ v_cov @ omega_v.T
+        cov[3:, :3] = omega_v @ v_cov
         cov[:3, 3:] = cov[3:, :3].T
+        # 8. A rotation beyond max_rate_radps is a failed fit (few cells, wrong inliers), not a
+        # motion: the frame keeps its velocity and claims nothing about the rotation.
+        rotation_observed = cfg.max_rate_radps is None or float(np.max(np.abs(omega))) <= cfg.max_rate_radps
+        if not rotation_observed:
+            omega = np.zeros(3)
+            cov[3:, :] = 0.0
+            cov[:, 3:] = 0.0
+            cov[3:, 3:] = UNOBSERVED_VARIANCE * np.eye(3)
         self.last_cells = CellMeasurements(
-            m, n, ranges, dirs0, dirs1, coarse, fine, vfit.inliers, rot_inliers
+            m, n, ranges, dirs0, dirs1, coarse, fine, v_inliers, rot_inliers
         )
         diagnostics = {
-            "velocity_inliers": int(np.count_nonzero(vfit.inliers)),
+            "velocity_inliers": int(np.count_nonzero(v_inliers)),
             "rotation_inliers": int(np.count_nonzero(rot_inliers)),
-            "velocity_sigma_mps": vfit.sigma,
+            "velocity_sigma_mps": v_sigma,
+            "velocity_source": velocity_source,
+            "rotation_observed": rotation_observed,
+            "doppler_disagreement": gap_m2,
             "groups": (u0, u1),
             "stage_seconds": clock.seconds,
             "window": cfg.window,
@@ -609,6 +773,28 @@ class YuanEstimator:
 
         Pairs (u, u + separation) for u = 0, stride, 2 stride, ... while the second group
         fits; each estimate refers to its own midpoint time.
+
+        Parameters
+        ----------
+        frame : Frame
+            Raw cube with its radar and array.
+        stride : int
+            Chirps between the first groups of consecutive pairs (>= 1); the update period
+            is ``stride * pri_s`` [s].
+        separation : int
+            u1 - u0 in chirps (>= 1).
+
+        Yields
+        ------
+        EgoMotion
+            One estimate per pair, as :meth:`process_frame` with ``first_group = u`` and
+            this ``separation``.
+
+        Raises
+        ------
+        ConfigError
+            If ``stride`` or ``separation`` is not positive, or two groups ``separation``
+            apart do not fit in the frame (raised on the first iteration).
         """
         if stride < 1 or separation < 1:
             raise ConfigError(f"iter_updates: stride and separation must be positive, got {stride}, {separation}")
@@ -762,7 +948,11 @@ class _PresetYuan(YuanEstimator):
 @register_estimator("yuan-pattern-search")
 class YuanPatternSearchEstimator(_PresetYuan):
     """The paper's solvers on this pipeline: generalized pattern search for the angles
-    (Eq. 24, phase pinned to element 0) and for the translation (Eq. 27)."""
+    (Eq. 24, phase pinned to element 0) and for the translation (Eq. 27).
+
+    Takes the same ``config`` / ``**options`` as :class:`YuanEstimator`; the options
+    override the preset, a ``config`` replaces it.
+    """
 
     PRESET = {"solver": "pattern-search", "angle_cost": "eq24"}
 
@@ -771,7 +961,12 @@ class YuanPatternSearchEstimator(_PresetYuan):
 class YuanPaperEstimator(_PresetYuan):
     """Algorithm 2 as the paper states it: no window, Eq. 24 angles and Eq. 27 translation by
     pattern search, ambiguity from each cell's Doppler bin, Kabsch rotation, and none of the
-    corrections of METHOD.md section 6 (phase centre, carrier, time alignment, cell gates)."""
+    corrections of METHOD.md section 6 (phase centre, carrier, time alignment, cell and
+    frame gates).
+
+    Takes the same ``config`` / ``**options`` as :class:`YuanEstimator`; the options
+    override the preset, a ``config`` replaces it.
+    """
 
     PRESET = {
         "solver": "pattern-search",
@@ -785,4 +980,6 @@ class YuanPaperEstimator(_PresetYuan):
         "sidelobe_margin_db": None,
         "max_fit_loss": None,
         "doppler_gate_mps": float("inf"),
+        "max_doppler_disagreement": None,
+        "max_rate_radps": None,
     }
