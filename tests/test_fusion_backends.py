@@ -152,3 +152,29 @@ def test_tum_rejects_bad_files(tmp_path):
     path.write_text("0 1 2 3\n")
     with pytest.raises(DataFormatError, match="expected 8 columns"):
         Trajectory.from_tum(path)
+
+
+def test_twist_prior_bounds_what_an_estimate_does_not_observe():
+    from radar_odom.fusion.base import apply_twist_prior
+
+    cov = np.diag([1e-6, 1e-6, 1e-6, 1e6, 1e6, 1e6])  # a Doppler-only estimate
+    x, post = apply_twist_prior([1.0, 10.0, 0.0, 0.0, 0.0, 0.0], cov, [0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(x[:3], [1.0, 10.0, 0.0], atol=1e-8)  # measured: unchanged
+    np.testing.assert_allclose(np.diag(post)[3:], 1.0, rtol=1e-5)  # unobserved: the prior
+    np.testing.assert_allclose(np.diag(post)[:3], 1e-6, rtol=1e-5)
+
+
+def test_doppler_only_estimates_through_a_lever_arm_stay_accurate():
+    # Variances from 1e-6 to 1e6 with a 2 m lever arm: the body velocity must still be the
+    # radar's, rotated (the prior makes omega 0 and the lever-arm term vanishes).
+    from radar_odom.egomotion.base import EgoMotion
+
+    extrinsics = np.eye(4)
+    extrinsics[:3, :3] = [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # yaw -90 deg
+    extrinsics[:3, 3] = [2.0, -0.9, 0.5]
+    cov = np.diag([1e-6, 2e-6, 3e-6, 1e6, 1e6, 1e6])
+    estimates = [EgoMotion(0.0185 * k, [0.1, 8.0, 0.0], [0.0, 0.0, 0.0], cov, 20, True) for k in range(5)]
+    steps = make_steps(estimates, extrinsics, 10.0, (np.inf, np.inf, np.inf, 1, 1, 1))
+    for step in steps:
+        np.testing.assert_allclose(step.twist[:3], extrinsics[:3, :3] @ [0.1, 8.0, 0.0], atol=1e-6)
+        np.testing.assert_allclose(step.twist[3:], 0.0, atol=1e-9)

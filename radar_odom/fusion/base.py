@@ -22,6 +22,7 @@ pose is ``T_wb = T_wr T_br^-1`` and the body twist is ``xi_b = Ad(T_br) xi_r``:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar, Protocol, runtime_checkable
@@ -104,13 +105,15 @@ class FusionConfig:
     bridge_inflation: float = 10.0
     """Factor on the neighbours' covariance for a bridged (invalid) interval."""
     twist_prior_std: tuple[float, float, float, float, float, float] | None = (
-        50.0, 50.0, 50.0, 1.0, 1.0, 1.0
+        math.inf, math.inf, math.inf, 1.0, 1.0, 1.0
     )
     """Standard deviations of a wide zero-mean prior on every body twist (vx, vy, vz [m/s],
-    wx, wy, wz [rad/s]), fused with each radar estimate before any back end sees it (see
-    :func:`apply_twist_prior`). It bounds what an estimator does not observe (Doppler-only
-    methods claim nothing on rotation: a variance of 1e6) at what a road vehicle can do,
-    and barely moves a component measured well. None turns it off."""
+    wx, wy, wz [rad/s]; ``inf``: no prior on that component), fused with each radar estimate
+    before any back end sees it (see :func:`apply_twist_prior`). The default bounds the
+    rotation rates, which Doppler-only methods do not observe (a variance of 1e6), at what a
+    road vehicle does (1 rad/s), and barely moves a rate measured well; there is no prior on
+    the velocity (a zero-mean one would pull a measured speed, and through the lever arm the
+    yaw rate). None turns it off."""
     nonholonomic_std_mps: float | None = None
     """When set, graph back ends add a vehicle prior: the body's lateral and vertical velocity
     (body y, z) are zero with this standard deviation [m/s]. Only for a body frame at a
@@ -125,9 +128,9 @@ class FusionConfig:
                 raise ConfigError(f"FusionConfig.{name}: expected a finite positive number, got {value!r}")
         if self.twist_prior_std is not None:
             prior = np.asarray(self.twist_prior_std, dtype=np.float64)
-            if prior.shape != (6,) or not np.all(np.isfinite(prior)) or np.any(prior <= 0):
+            if prior.shape != (6,) or np.any(np.isnan(prior)) or np.any(prior <= 0) or np.all(np.isinf(prior)):
                 raise ConfigError(
-                    "FusionConfig.twist_prior_std: expected None or 6 finite positive values, "
+                    "FusionConfig.twist_prior_std: expected None or 6 positive values (inf: none), "
                     f"got {self.twist_prior_std!r}"
                 )
         if self.nonholonomic_std_mps is not None and not (
@@ -380,9 +383,9 @@ def _inverse_spd(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def apply_twist_prior(
-    twist: ArrayLike, covariance: ArrayLike, prior_covariance: ArrayLike
+    twist: ArrayLike, covariance: ArrayLike, prior_information: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Fuse a twist estimate with a zero-mean Gaussian prior (information form).
+    """Fuse a twist estimate with a zero-mean Gaussian prior given by its information matrix.
 
     Parameters
     ----------
@@ -390,23 +393,24 @@ def apply_twist_prior(
         Estimated twist (v [m/s], omega [rad/s]).
     covariance : (6, 6) array
         Its covariance, symmetric positive definite.
-    prior_covariance : (6,) or (6, 6) array
-        Covariance of the prior ``N(0, Sigma_0)``; a (6,) array is its diagonal [SI^2].
+    prior_information : (6,) or (6, 6) array
+        Inverse covariance of the prior ``N(0, Lambda_0^-1)``; a (6,) array is its diagonal
+        (0 where there is no prior) [SI^-2].
 
     Returns
     -------
     twist : (6,) array
-        ``P (Sigma^-1 x)`` with ``P = (Sigma^-1 + Sigma_0^-1)^-1``.
+        ``P (Sigma^-1 x)`` with ``P = (Sigma^-1 + Lambda_0)^-1``.
     covariance : (6, 6) array
         ``P``. A component with a variance far above the prior's ends at the prior (value 0,
         the prior's variance); one far below it is unchanged to first order.
     """
     x = np.asarray(twist, dtype=np.float64)
     cov = np.asarray(covariance, dtype=np.float64)
-    prior = np.asarray(prior_covariance, dtype=np.float64)
+    prior = np.asarray(prior_information, dtype=np.float64)
     prior = np.diag(prior) if prior.ndim == 1 else prior
     info = _inverse_spd(cov)
-    post = _inverse_spd(info + _inverse_spd(prior))
+    post = _inverse_spd(info + prior)
     return post @ (info @ x), post
 
 
@@ -453,9 +457,9 @@ def make_steps(
     if not any(valid):
         raise EstimationError(f"fusion: expected at least one valid estimate, got 0 of {len(estimates)}")
     prior_radar = None
-    if twist_prior_std is not None:  # the body prior seen from the radar: Ad(T_br)^-1 Sigma_0 Ad(T_br)^-T
-        a_inv = adjoint(np.linalg.inv(t_br))
-        prior_radar = a_inv @ np.diag(np.asarray(twist_prior_std, dtype=np.float64) ** 2) @ a_inv.T
+    if twist_prior_std is not None:  # the body prior's information seen from the radar: A^T Lambda_b A
+        a = adjoint(t_br)
+        prior_radar = a.T @ np.diag(1.0 / np.asarray(twist_prior_std, dtype=np.float64) ** 2) @ a
     body: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = []
     for e, ok in zip(estimates, valid):
         if not ok:
