@@ -140,19 +140,24 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 def _cmd_montecarlo(args: argparse.Namespace) -> int:
     import time
 
+    from radar_odom.executor import make_executor
     from radar_odom.montecarlo import run_case, write_outputs
 
     t0 = time.perf_counter()
-    result = run_case(
-        args.case,
-        trials=args.trials,
-        seed=args.seed,
-        methods=args.methods,
-        workers=args.workers,
-        points=args.points,
-        progress=not args.quiet,
-        n_targets=args.targets,
-    )
+    executor = make_executor(args.workers, args.dask_workers, args.scheduler)
+    try:
+        result = run_case(
+            args.case,
+            trials=args.trials,
+            seed=args.seed,
+            methods=args.methods,
+            points=args.points,
+            progress=not args.quiet,
+            n_targets=args.targets,
+            executor=executor,
+        )
+    finally:
+        executor.close()
     paths = write_outputs(result, args.out)
     elapsed = time.perf_counter() - t0
     table = next(p for p in paths if p.name == "table.md")
@@ -161,6 +166,38 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
     for path in paths:
         print(f"wrote {path}")
     print(f"{len(result.rows)} method runs on {len(result.rows) // len(result.methods)} trials in {elapsed:.1f} s")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from radar_odom.evaluate import DEFAULT_METHODS, EvaluationConfig, evaluate
+    from radar_odom.executor import make_executor
+    from radar_odom.report import format_tables, write_outputs
+
+    scenes = list(args.scene or []) + list(args.radarscenes or [])
+    config = EvaluationConfig(
+        scenes=tuple(scenes or ("scene1", "scene2")),
+        frames=None if args.frames == 0 else args.frames,
+        start_frame=args.start_frame,
+        methods=tuple(args.methods or DEFAULT_METHODS),
+        fusion=tuple(args.fusion) if args.fusion else EvaluationConfig().fusion,
+        seed=args.seed,
+        chunk_frames=args.chunk_frames,
+    )
+    executor = make_executor(args.workers, args.dask_workers, args.scheduler)
+    try:
+        result = evaluate(config, executor, progress=not args.quiet, cache_dir=args.cache)
+    finally:
+        executor.close()
+    paths = write_outputs(result, args.out, figures=not args.no_figures)
+    print(format_tables(result).rstrip())
+    print()
+    n_frames = sum(s.stop - s.start for s in result.scenes)
+    print(
+        f"{len(result.rows)} rows ({len(config.scenes)} scenes x {len(config.methods)} methods x "
+        f"{len(config.fusion)} fusion back ends), {n_frames} frames, {result.wall_s:.0f} s on {executor!r}"
+    )
+    print(f"wrote {len(paths)} files to {args.out}: results.json, report.md, figures, trajectories (TUM)")
     return 0
 
 
@@ -239,6 +276,71 @@ def _add_scene_parser(sub: "argparse._SubParsersAction[argparse.ArgumentParser]"
     plot.set_defaults(handler=_cmd_scene_plot)
 
 
+def _sequence_folder(text: str) -> str:
+    from pathlib import Path
+
+    if not Path(text).expanduser().is_dir():
+        raise argparse.ArgumentTypeError(f"expected a RadarScenes sequence folder, got {text!r} (not a folder)")
+    return text
+
+
+def _add_executor_options(parser: argparse.ArgumentParser) -> None:
+    """--workers (local processes), --dask-workers (a Dask LocalCluster), --scheduler (a Dask cluster)."""
+    parser.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
+    parser.add_argument(
+        "--dask-workers", type=_positive_int, default=None, metavar="N", help="run on a local Dask cluster of N workers"
+    )
+    parser.add_argument(
+        "--scheduler", default=None, metavar="ADDRESS", help="run on the Dask cluster at ADDRESS (tcp://host:8786)"
+    )
+
+
+def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
+    ev = sub.add_parser(
+        "evaluate",
+        help="the main job: scenes x estimators x fusion back ends, Tables IV/V, figures, report",
+        description="Drive the virtual side-looking radar along each scene, simulate every raw frame, run "
+        "every estimator on it and every fusion back end on each estimator's output; print tables in the "
+        "layout of the paper's Tables IV and V and write results.json, TUM trajectories, figures and "
+        "report.md into --out. With no options: scene1 and scene2, 400 frames each, yuan, modified-doa, "
+        "kellner, ndt, and dead-reckoning, ekf, gtsam-batch, gtsam-isam2, gtsam-imu.",
+    )
+    ev.add_argument(
+        "--scene",
+        action="append",
+        metavar="NAME|PATH",
+        help="built-in scene (scene1, scene2) or sequence folder; repeatable (default scene1 and scene2)",
+    )
+    ev.add_argument(
+        "--radarscenes",
+        action="append",
+        type=_sequence_folder,
+        metavar="SEQUENCE_DIR",
+        help="a real RadarScenes sequence folder (e.g. .../sequence_105); repeatable",
+    )
+    ev.add_argument(
+        "--frames", type=_non_negative_int, default=400, help="frames per scene (default 400; 0: to the end)"
+    )
+    ev.add_argument("--start-frame", type=_non_negative_int, default=0, help="first frame of each scene (default 0)")
+    ev.add_argument("--methods", type=_name_list, default=None, help="comma-separated estimators (default all four)")
+    ev.add_argument("--fusion", type=_name_list, default=None, help="comma-separated fusion back ends (default all five)")
+    ev.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
+    ev.add_argument("--out", type=_output_folder, default="results", help="output folder (default results/)")
+    _add_executor_options(ev)
+    ev.add_argument(
+        "--chunk-frames", type=_positive_int, default=40, help="frames per job (default 40; part of the experiment)"
+    )
+    ev.add_argument(
+        "--cache",
+        default=None,
+        metavar="DIR",
+        help="keep each chunk's estimates in DIR and reuse them on a rerun (resume, other fusion options)",
+    )
+    ev.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    ev.add_argument("--quiet", action="store_true", help="no progress bars")
+    ev.set_defaults(handler=_cmd_evaluate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``radar-odom`` with all its subcommands."""
     parser = argparse.ArgumentParser(
@@ -298,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument(
         "--methods", type=_name_list, default=["yuan"], help="comma-separated estimator names (default yuan)"
     )
-    mc.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all cores)")
+    _add_executor_options(mc)
     mc.add_argument(
         "--points",
         type=_name_list,
@@ -312,6 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--quiet", action="store_true", help="no progress bar")
     mc.set_defaults(handler=_cmd_montecarlo)
 
+    _add_evaluate_parser(sub)
     _add_scene_parser(sub)
     return parser
 

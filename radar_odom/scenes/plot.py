@@ -37,17 +37,20 @@ def plot_birdseye(
         Scatterer thinning, mounting, field of view and trajectory mode (default as
         :class:`~radar_odom.scenes.drive.Drive`).
     dpi : int
-        Resolution.
+        Resolution [dots per inch].
 
     Returns
     -------
     Path
         The file written.
-    """
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Raises
+    ------
+    DataFormatError
+        If the folder of ``out`` does not exist (or the sequence's files are malformed).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     config = config or DriveConfig()
     out = Path(out)
@@ -59,7 +62,9 @@ def plot_birdseye(
     cx, cy, _ = car.planar(times)
     radar_path = car.poses(times) @ config.mounting.pose
 
-    fig, ax = plt.subplots(figsize=(9, 8))
+    fig = Figure(figsize=(9, 8))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
     pos = scat.static_positions_m
     points = ax.scatter(
         pos[:, 0],
@@ -109,5 +114,4 @@ def plot_birdseye(
     ax.legend(loc="best", fontsize=8, markerscale=4)
     fig.tight_layout()
     fig.savefig(out, dpi=dpi)
-    plt.close(fig)
     return out

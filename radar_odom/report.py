@@ -1,0 +1,396 @@
+"""Outputs of a sequence evaluation: results.json, TUM trajectories, figures, tables, report.md.
+
+:func:`write_outputs` writes an output folder for an
+:class:`~radar_odom.evaluate.EvaluationResult`:
+
+* ``results.json``: the rows (:data:`~radar_odom.evaluate.RESULT_KEYS`), one per scene,
+  method and fusion back end; ``settings.json``: what ran, on which machine, how long;
+* ``trajectories/<scene>/<method>__<fusion>.tum`` and ``ground_truth.tum`` (TUM format, which
+  ``evo_ape tum`` reads), ``estimates/<scene>__<method>.json`` (every per-frame estimate with
+  its truth);
+* ``<scene>_trajectories.png`` (the fused trajectories over the truth, as the paper's
+  Fig. 10), ``<scene>_velocity_error.png`` (velocity error over time) and
+  ``<scene>_error_distribution.png`` (distributions of the velocity errors);
+* ``report.md``: the tables and the figures.
+
+:func:`format_tables` gives the tables in the layout of the paper's Tables IV and V (one
+per scene: APE of vx and vy, RTE over 100 and 300 frames; methods in columns), next to the
+paper's published numbers (:data:`PAPER_TABLES`, reference data quoted from the paper).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from radar_odom.errors import ConfigError
+from radar_odom.evaluate import EvaluationResult, MethodRun
+from radar_odom.fusion.trajectory import Trajectory
+
+__all__ = [
+    "PAPER_TABLES",
+    "PAPER_SCENE_OF",
+    "format_tables",
+    "format_rows",
+    "write_outputs",
+    "plot_scene",
+    "plot_trajectories",
+]
+
+PAPER_TABLES: dict[str, dict[str, dict[str, float]]] = {
+    "Table V (scene 1)": {
+        "ape_vx_mps": {"modified-doa": 0.09, "yuan": 0.08, "kellner": 0.52, "ndt": 2.26},
+        "ape_vy_mps": {"modified-doa": 0.06, "yuan": 0.05, "kellner": 1.89, "ndt": 2.02},
+        "rte100_m": {"modified-doa": 0.05, "yuan": 0.04, "kellner": 0.44, "ndt": 341.53},
+        "rte300_m": {"modified-doa": 0.11, "yuan": 0.10, "kellner": 0.70, "ndt": 1020.0},
+    },
+    "Table IV (scene 2)": {
+        "ape_vx_mps": {"modified-doa": 0.15, "yuan": 0.11, "kellner": 0.64, "ndt": 1.52},
+        "ape_vy_mps": {"modified-doa": 0.10, "yuan": 0.10, "kellner": 1.49, "ndt": 1.87},
+        "rte100_m": {"modified-doa": 0.10, "yuan": 0.07, "kellner": 0.59, "ndt": 176.56},
+        "rte300_m": {"modified-doa": 0.26, "yuan": 0.21, "kellner": 3.43, "ndt": 604.0},
+    },
+}
+"""The paper's Tables IV and V (Yuan et al. 2023, via METHOD.md section 5): reference data,
+not results of this library. Its scenes are two RadarScenes drives; ``scene1`` / ``scene2``
+here are procedural stand-ins of the same kind (a city street, a campus road)."""
+PAPER_SCENE_OF = {"scene1": "Table V (scene 1)", "scene2": "Table IV (scene 2)"}
+"""Which paper table a built-in scene stands in for."""
+
+_TABLE_METRICS = (
+    ("ape_vx_mps", "APE vx (m/s)"),
+    ("ape_vy_mps", "APE vy (m/s)"),
+    ("rte100_m", "RTE 100 frames (m)"),
+    ("rte300_m", "RTE 300 frames (m)"),
+)
+_ROW_COLUMNS = (
+    ("method", "method", None),
+    ("fusion", "fusion", None),
+    ("valid_frames", "valid", None),
+    ("ape_vx_mps", "APE vx m/s", 3),
+    ("ape_vy_mps", "APE vy m/s", 3),
+    ("ape_vz_mps", "APE vz m/s", 3),
+    ("ape_wz_radps", "APE wz rad/s", 3),
+    ("rte100_m", "RTE100 m", 3),
+    ("rte300_m", "RTE300 m", 3),
+    ("ate_m", "ATE m", 3),
+    ("rpe_m", "RPE m", 3),
+    ("runtime_s", "runtime s", 1),
+)
+
+
+def _fmt(value: Any, digits: int | None) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    if digits is None or not isinstance(value, (int, float)) or isinstance(value, bool):
+        return str(value)
+    if isinstance(value, int):
+        return str(value)
+    return f"{value:.{digits}f}" if abs(value) < 1000 else f"{value:.0f}"
+
+
+def _rows_of(result: EvaluationResult | Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    return result.rows if isinstance(result, EvaluationResult) else list(result)
+
+
+def _ordered(values: Any) -> list[Any]:
+    return list(dict.fromkeys(values))
+
+
+def format_tables(
+    result: EvaluationResult | Sequence[Mapping[str, Any]], fusion: str | None = None, paper: bool = True
+) -> str:
+    """Markdown tables in the layout of the paper's Tables IV and V, one per scene.
+
+    Parameters
+    ----------
+    result : EvaluationResult or sequence of dict
+        An evaluation, or the rows of its ``results.json``.
+    fusion : str, optional
+        Back end whose trajectories give the RTE rows; default ``dead-reckoning`` when it
+        ran (the paper integrates the velocities), else the first back end.
+    paper : bool
+        Add the paper's numbers beside ours for the built-in scenes.
+
+    Returns
+    -------
+    str
+    """
+    rows_all = _rows_of(result)
+    backends = _ordered(r["fusion"] for r in rows_all)
+    fusion = fusion or ("dead-reckoning" if "dead-reckoning" in backends else backends[0])
+    if fusion not in backends:
+        raise ConfigError(f"format_tables: fusion {fusion!r} did not run; ran {', '.join(backends)}")
+    methods = _ordered(r["method"] for r in rows_all)
+    blocks = []
+    for scene in _ordered(r["scene"] for r in rows_all):
+        rows = {r["method"]: r for r in rows_all if r["scene"] == scene and r["fusion"] == fusion}
+        ref = PAPER_TABLES.get(PAPER_SCENE_OF.get(scene, ""), None) if paper else None
+        frames = next(iter(rows.values()))["frames"]
+        title = f"**{scene}**, {frames} frames, RTE from `{fusion}`"
+        if ref is not None:
+            title += f" (paper: {PAPER_SCENE_OF[scene]})"
+        header = ["metric"] + [m + (" (ours / paper)" if ref else "") for m in methods]
+        lines = [title, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for key, name in _TABLE_METRICS:
+            cells = []
+            for m in methods:
+                ours = _fmt(rows.get(m, {}).get(key), 3)
+                if ref is not None:
+                    theirs = ref.get(key, {}).get(m)
+                    ours += " / " + (_fmt(theirs, 2) if theirs is not None else "-")
+                cells.append(ours)
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks) + "\n"
+
+
+def format_rows(result: EvaluationResult | Sequence[Mapping[str, Any]]) -> str:
+    """Every row of ``results.json`` as one markdown table per scene (all back ends)."""
+    rows_all = _rows_of(result)
+    blocks = []
+    for scene in _ordered(r["scene"] for r in rows_all):
+        lines = [f"**{scene}**", ""]
+        lines.append("| " + " | ".join(c[1] for c in _ROW_COLUMNS) + " |")
+        lines.append("|" + "---|" * len(_ROW_COLUMNS))
+        for row in rows_all:
+            if row["scene"] == scene:
+                lines.append("| " + " | ".join(_fmt(row.get(k), d) for k, _, d in _ROW_COLUMNS) + " |")
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks) + "\n"
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def _settings(result: EvaluationResult) -> dict[str, Any]:
+    import dataclasses
+
+    import radar_odom
+
+    cfg = result.config
+    return {
+        "command_equivalent": {
+            "scenes": list(cfg.scenes),
+            "frames": cfg.frames,
+            "start_frame": cfg.start_frame,
+            "methods": list(cfg.methods),
+            "fusion": list(cfg.fusion),
+            "seed": cfg.seed,
+            "chunk_frames": cfg.chunk_frames,
+            "imu_rate_hz": cfg.imu_rate_hz,
+            "rpe_delta_frames": cfg.rpe_delta_frames,
+        },
+        "scenes": [dataclasses.asdict(s) for s in result.scenes],
+        "drive": repr(cfg.drive_config),
+        "radar_odom_version": radar_odom.__version__,
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+        },
+        "wall_s": round(result.wall_s, 1),
+        "simulate_s": round(result.simulate_s, 1),
+    }
+
+
+def _estimates_json(run: MethodRun) -> list[dict[str, Any]]:
+    return [e.to_json(truth[:3], truth[3:]) for e, truth in zip(run.estimates, run.truth_twists)]
+
+
+def write_outputs(
+    result: EvaluationResult, out_dir: str | os.PathLike[str], figures: bool = True
+) -> list[Path]:
+    """Write the output folder (see the module notes); returns the paths written.
+
+    Parameters
+    ----------
+    result : EvaluationResult
+    out_dir : path
+        Created if missing (its parent must exist); files of an earlier run are overwritten.
+    figures : bool
+        Also draw the PNG figures (matplotlib Figure objects on the Agg canvas: the caller's
+        pyplot backend is left alone).
+
+    Returns
+    -------
+    list of Path
+    """
+    out = Path(out_dir)
+    if not out.parent.is_dir():
+        raise ConfigError(f"output folder {out}: its parent {out.parent} does not exist")
+    out.mkdir(exist_ok=True)
+    written = []
+    path = out / "results.json"
+    path.write_text(json.dumps(result.rows, indent=1) + "\n")
+    written.append(path)
+    path = out / "settings.json"
+    path.write_text(json.dumps(_settings(result), indent=1) + "\n")
+    written.append(path)
+    (out / "estimates").mkdir(exist_ok=True)
+    for m in result.methods:
+        tdir = out / "trajectories" / _safe(m.scene)
+        tdir.mkdir(parents=True, exist_ok=True)
+        path = out / "estimates" / f"{_safe(m.scene)}__{_safe(m.method)}.json"
+        path.write_text(json.dumps(_estimates_json(m)) + "\n")
+        written.append(path)
+        for run in m.runs:
+            if run.trajectory is not None:
+                written.append(run.trajectory.to_tum(tdir / f"{_safe(m.method)}__{_safe(run.fusion)}.tum"))
+            if run.truth is not None and not (tdir / "ground_truth.tum").exists():
+                written.append(run.truth.to_tum(tdir / "ground_truth.tum"))
+    figs: dict[str, list[Path]] = {}
+    if figures:
+        for spec in result.scenes:
+            figs[spec.label] = plot_scene(result, spec.label, out)
+            written.extend(figs[spec.label])
+    path = out / "report.md"
+    path.write_text(_report(result, figs, out))
+    written.append(path)
+    return written
+
+
+def _report(result: EvaluationResult, figs: dict[str, list[Path]], out: Path) -> str:
+    cfg = result.config
+    lines = [
+        "# radar_odom evaluation report",
+        "",
+        f"Scenes {', '.join(s.label for s in result.scenes)}; methods {', '.join(cfg.methods)}; "
+        f"fusion {', '.join(cfg.fusion)}; seed {cfg.seed}. Wall time {result.wall_s:.0f} s "
+        f"(frame simulation {result.simulate_s:.0f} s summed over workers).",
+        "",
+        "APE (Eq. 32) of the radar's velocity components over the valid frames; RTE (Eq. 33) over "
+        "100 and 300 frames of the fused car trajectory; ATE: evo APE of the translation after "
+        f"SE(3) alignment; RPE: evo RPE of the translation over {cfg.rpe_delta_frames} frames.",
+        "",
+        "## Tables IV / V layout",
+        "",
+        format_tables(result),
+        "## Every method and back end",
+        "",
+        format_rows(result),
+    ]
+    for label, paths in figs.items():
+        lines += [f"## Figures: {label}", ""]
+        lines += [f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in paths]
+        lines.append("")
+    errors = sorted({(r["scene"], r["method"], r["fusion"], r["error"]) for r in result.rows if r["error"]})
+    if errors:
+        lines += ["## Notes", ""]
+        lines += [f"- {s} / {m} / {f}: {e}" for s, m, f, e in errors]
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def plot_trajectories(
+    ax: Any, truth: Trajectory | None, trajectories: Mapping[str, Trajectory | None], title: str = ""
+) -> None:
+    """Bird's-eye view of trajectories over the ground truth on a matplotlib axis (Fig. 10).
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    truth : Trajectory or None
+        Drawn as a thick black line.
+    trajectories : mapping of label -> Trajectory or None
+        One line each (None: skipped, e.g. a failed back end).
+    title : str
+    """
+    if truth is not None:
+        ax.plot(*truth.positions[:, :2].T, "k-", lw=2.5, label="ground truth")
+    for label, traj in trajectories.items():
+        if traj is not None:
+            ax.plot(*traj.positions[:, :2].T, lw=1.2, label=label)
+    ax.set_title(title)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+
+
+def plot_scene(result: EvaluationResult, scene: str, out_dir: str | os.PathLike[str]) -> list[Path]:
+    """The three figures of one scene (trajectories, velocity error over time, error distributions).
+
+    Parameters
+    ----------
+    result : EvaluationResult
+    scene : str
+        Scene label.
+    out_dir : path
+        Folder the PNGs go to.
+
+    Returns
+    -------
+    list of Path
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    def figure(nrows: int, ncols: int, **kw: Any) -> tuple[Any, Any]:
+        fig = Figure(figsize=kw.pop("figsize"))
+        FigureCanvasAgg(fig)
+        return fig, fig.subplots(nrows, ncols, **kw)
+
+    out = Path(out_dir)
+    runs = [m for m in result.methods if m.scene == scene]
+    if not runs:
+        raise ConfigError(f"plot_scene: no scene {scene!r} in the result")
+    paths = []
+    backends = result.config.fusion
+    # Fig. 10: trajectories over the truth, one panel per back end.
+    fig, axes = figure(1, len(backends), figsize=(4.2 * len(backends), 4.2), squeeze=False)
+    for ax, backend in zip(axes[0], backends):
+        chosen = {m.method: next(r for r in m.runs if r.fusion == backend) for m in runs}
+        truth = next((r.truth for r in chosen.values() if r.truth is not None), None)
+        plot_trajectories(ax, truth, {k: r.trajectory for k, r in chosen.items()}, backend)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(f"{scene}: fused car trajectories")
+    fig.tight_layout()
+    paths.append(out / f"{_safe(scene)}_trajectories.png")
+    fig.savefig(paths[-1], dpi=110)
+    # Velocity error over time.
+    fig, axes = figure(2, 1, figsize=(9, 5.5), sharex=True)
+    for m in runs:
+        t = np.array([e.time_s for e in m.estimates])
+        err = (
+            np.array([e.twist[:2] if e.valid else [np.nan, np.nan] for e in m.estimates])
+            - m.truth_twists[:, :2]
+        )
+        for i, ax in enumerate(axes):
+            ax.plot(t - t[0], err[:, i], lw=0.8, label=m.method)
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(f"{'xy'[i]}-velocity error (m/s)")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time from the first frame (s)")
+    axes[0].legend(fontsize=8, ncol=len(runs))
+    fig.suptitle(f"{scene}: radar velocity error per frame (radar axes)")
+    fig.tight_layout()
+    paths.append(out / f"{_safe(scene)}_velocity_error.png")
+    fig.savefig(paths[-1], dpi=110)
+    # Error distributions.
+    fig, axes = figure(1, 3, figsize=(12, 3.8))
+    for i, ax in enumerate(axes):
+        data, labels = [], []
+        for m in runs:
+            err = np.array([e.twist[i] - tr[i] for e, tr in zip(m.estimates, m.truth_twists) if e.valid])
+            if err.size:
+                data.append(err)
+                labels.append(m.method)
+        if data:
+            ax.boxplot(data, showfliers=False)
+            ax.set_xticks(range(1, len(labels) + 1), labels, rotation=20, fontsize=8)
+        ax.set_title(f"v{'xyz'[i]} error (m/s)")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{scene}: velocity error distributions (valid frames; whiskers 1.5 IQR)")
+    fig.tight_layout()
+    paths.append(out / f"{_safe(scene)}_error_distribution.png")
+    fig.savefig(paths[-1], dpi=110)
+    return paths
