@@ -1,0 +1,75 @@
+"""Refresh the generated sections of README.md from the files under evaluation/results/.
+
+    python evaluation/fill_readme.py
+
+Each section sits between ``<!-- NAME:start -->`` and ``<!-- NAME:end -->`` in the README
+and is replaced by the text of a file a repository command wrote (see :data:`SECTIONS`);
+nothing in those sections is typed by hand. Sections whose file is missing are left alone.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+README = HERE.parent / "README.md"
+RESULTS = HERE / "results"
+
+
+def _evaluate_tables(folder: Path) -> str | None:
+    path = folder / "results.json"
+    if not path.is_file():
+        return None
+    from radar_odom.report import format_rows, format_tables
+
+    rows = json.loads(path.read_text())
+    settings = json.loads((folder / "settings.json").read_text())
+    cmd = settings["command_equivalent"]
+    head = (
+        f"`{folder.relative_to(HERE.parent).as_posix()}/`: scenes {', '.join(cmd['scenes'])}, "
+        f"{cmd['frames']} frames from frame {cmd['start_frame']}, seed {cmd['seed']}; "
+        f"wall time {settings['wall_s']:.0f} s on {settings['machine']['cpus']} cores "
+        f"(Python {settings['machine']['python']})."
+    )
+    return (
+        f"{head}\n\n{format_tables(rows)}\n<details><summary>Every method and fusion back end "
+        f"(results.json)</summary>\n\n{format_rows(rows)}\n</details>"
+    )
+
+
+SECTIONS = {
+    "paper-tables": lambda: _read(RESULTS / "paper_tables.md"),
+    "ablation": lambda: _read(RESULTS / "ablation_estimator.md"),
+    "bench-estimator": lambda: _read(RESULTS / "bench_estimator.md"),
+    "evaluate-default": lambda: _evaluate_tables(RESULTS / "evaluate" / "default"),
+    "evaluate-sequence-105": lambda: _evaluate_tables(RESULTS / "evaluate" / "sequence_105"),
+}
+"""Section name -> function giving its text (None: leave the section as it is)."""
+
+
+def _read(path: Path) -> str | None:
+    return path.read_text().strip() if path.is_file() else None
+
+
+def main() -> int:
+    text = README.read_text()
+    for name, make in SECTIONS.items():
+        start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+        if start not in text or end not in text:
+            print(f"README has no section {name}", file=sys.stderr)
+            continue
+        body = make()
+        if body is None:
+            print(f"{name}: no results, left as it is")
+            continue
+        i, j = text.index(start) + len(start), text.index(end)
+        text = text[:i] + "\n" + body.strip() + "\n" + text[j:]
+        print(f"{name}: filled")
+    README.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,18 @@
+"""Table V of Yuan et al. 2023 (scene 1, a city street): APE and RTE of every method.
+
+    python evaluation/table5_scene1.py --reuse
+    python evaluation/table5_scene1.py --frames 400 --seed 0
+
+The first re-renders the table from the main job's stored run
+(evaluation/results/evaluate/default/results.json, made by
+``radar-odom evaluate --out evaluation/results/evaluate/default``); the second evaluates
+scene1 again (400 frames, every estimator and fusion back end) and stores the run in
+evaluation/results/evaluate/scene1/. Both write evaluation/results/paper/table5_scene1.md:
+the Table V layout (RTE from dead reckoning, as the paper integrates) with the paper's
+numbers beside ours, then every back end's row.
+"""
+
+from _scenes import table_main
+
+if __name__ == "__main__":
+    table_main(__doc__, "scene1", "table5_scene1.md")
