@@ -470,6 +470,7 @@ class GraphBatch(_PoseGraph):
         params.setMaxIterations(_LM_MAX_ITERATIONS)
         params.setRelativeErrorTol(_LM_RELATIVE_TOL)
         params.setAbsoluteErrorTol(0.0)
+        params.setLinearSolverType("MULTIFRONTAL_QR")  # Cholesky fails on weak-rotation graphs
         return optimize_or_raise(self.graph, self.initial, params, self.name)
 
     def trajectory(self) -> Trajectory:

@@ -401,6 +401,7 @@ class GraphImu:
         params.setMaxIterations(100)
         params.setRelativeErrorTol(1e-12)
         params.setAbsoluteErrorTol(0.0)
+        params.setLinearSolverType("MULTIFRONTAL_QR")  # Cholesky fails on weak-rotation graphs
         return optimize_or_raise(self.graph, self.initial, params, self.name)
 
     def trajectory(self) -> Trajectory:
