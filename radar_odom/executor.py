@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable
+from functools import partial
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from radar_odom.errors import ConfigError
@@ -78,11 +79,17 @@ def _progress_bar(progress: bool, total: int, desc: str) -> Any:
     return tqdm(total=total, desc=desc, unit="job")
 
 
-def _single_blas_thread() -> None:
-    """Pool initializer: one BLAS / OpenMP thread per worker process (no oversubscription)."""
+def _one_thread(fn: Callable[[S], R], item: S) -> R:
+    """``fn(item)`` with one BLAS / OpenMP thread.
+
+    Every executor runs its jobs this way, so a job's floating-point result does not depend
+    on where it ran (multi-threaded BLAS sums in another order) and workers as many as the
+    cores do not oversubscribe them.
+    """
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(1)
+    with threadpool_limits(1):
+        return fn(item)
 
 
 class LocalExecutor:
@@ -96,9 +103,10 @@ class LocalExecutor:
 
     Notes
     -----
-    A pool is made for each :meth:`map` call and shut down after it. Every worker limits
-    BLAS and OpenMP to one thread. On Linux the pool forks, so the workers run the code the
-    parent had imported.
+    A pool is made for each :meth:`map` call and shut down after it. Every job runs with one
+    BLAS / OpenMP thread, in the pool and in this process alike, so that results do not
+    depend on the number of workers. On Linux the pool forks, so the workers run the code
+    the parent had imported.
     """
 
     def __init__(self, workers: int | None = None) -> None:
@@ -118,15 +126,15 @@ class LocalExecutor:
             if n_workers == 1:
                 results = []
                 for job in jobs:
-                    results.append(fn(job))
+                    results.append(_one_thread(fn, job))
                     if bar is not None:
                         bar.update()
                 return results
             from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-            pool = ProcessPoolExecutor(max_workers=n_workers, initializer=_single_blas_thread)
+            pool = ProcessPoolExecutor(max_workers=n_workers)
             try:
-                futures = [pool.submit(fn, job) for job in jobs]
+                futures = [pool.submit(_one_thread, fn, job) for job in jobs]
                 pending = set(futures)
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -222,7 +230,7 @@ class DaskExecutor:
         from distributed import as_completed
 
         jobs = list(items)
-        futures = self.client.map(fn, jobs, pure=False)
+        futures = self.client.map(partial(_one_thread, fn), jobs, pure=False)
         bar = _progress_bar(progress, len(jobs), desc)
         try:
             for future in as_completed(futures):
