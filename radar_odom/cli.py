@@ -197,7 +197,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         f"{len(result.rows)} rows ({len(config.scenes)} scenes x {len(config.methods)} methods x "
         f"{len(config.fusion)} fusion back ends), {n_frames} frames, {result.wall_s:.0f} s on {executor!r}"
     )
-    print(f"wrote {len(paths)} files to {args.out}: results.json, report.md, figures, trajectories (TUM)")
+    figures = "" if args.no_figures else ", figures"
+    print(f"wrote {len(paths)} files to {args.out}: results.json, report.md{figures}, trajectories (TUM)")
     return 0
 
 
