@@ -269,14 +269,23 @@ class FusionJob:
     """Second-stage job: one method's estimates on one scene through every fusion back end."""
 
     scene: SceneSpec
+    """The scene and its frame range."""
     drive: DriveConfig
+    """Virtual radar settings (to reopen the drive for its ground truth)."""
     method: str
+    """Estimator name."""
     estimates: tuple[EgoMotion, ...]
+    """One estimate per frame, in frame order."""
     estimator_s: float
+    """The estimator's processing time over all frames [s]."""
     fusion: tuple[str, ...]
+    """Back ends to run."""
     imu_rate_hz: float
+    """Sample rate of the simulated IMU of ``gtsam-imu`` [Hz]."""
     seed: int
+    """Seed of the IMU's noise."""
     rpe_delta_frames: int
+    """Pose-pair distance of the evo RPE [frames]."""
 
 
 @dataclass(frozen=True, eq=False)
