@@ -1,7 +1,7 @@
 """Fig. 10 of Yuan et al. 2023: the methods' trajectories over the ground truth, per scene.
 
     python evaluation/fig10_trajectories.py --reuse
-    python evaluation/fig10_trajectories.py --fusion gtsam-batch --reuse evaluation/results/evaluate/sequence_105
+    python evaluation/fig10_trajectories.py --fusion gtsam-imu --reuse results  # any run with trajectories/
 
 Reads the TUM trajectories of a stored run of the main job (default
 evaluation/results/evaluate/default, made by
