@@ -455,20 +455,6 @@ _NOT_IN_CHUNKS = ("fusion/", "report.py", "metrics.py", "cli.py", "executor.py",
 """Package sources that a chunk's estimates do not depend on (left out of its cache key)."""
 
 
-def _estimation_digest() -> str:
-    """SHA-256 over the sources a chunk's estimates depend on (all but :data:`_NOT_IN_CHUNKS`)."""
-    import hashlib
-
-    root = Path(__file__).resolve().parent
-    digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        rel = path.relative_to(root).as_posix()
-        if not rel.startswith(_NOT_IN_CHUNKS):
-            digest.update(rel.encode())
-            digest.update(path.read_bytes())
-    return digest.hexdigest()
-
-
 def _chunk_key(job: ChunkJob, digest: str) -> str:
     """Cache key of a chunk: its definition and the digest of the package's sources."""
     import hashlib
@@ -486,7 +472,9 @@ def _cached_chunks(
         return executor.map(run_chunk, jobs, progress=progress, desc="frames (chunks)")
     folder = Path(cache_dir)
     folder.mkdir(parents=True, exist_ok=True)
-    digest = _estimation_digest()
+    from radar_odom.montecarlo import source_digest
+
+    digest = source_digest(exclude=_NOT_IN_CHUNKS)
     paths = [folder / f"chunk-{_chunk_key(j, digest)}.pkl" for j in jobs]
     results: list[ChunkResult | None] = [None] * len(jobs)
     for i, path in enumerate(paths):

@@ -698,21 +698,29 @@ def _estimator_settings(methods: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def source_digest() -> str:
+def source_digest(exclude: tuple[str, ...] = ()) -> str:
     """SHA-256 over the package's Python sources (path and content), to tell code versions apart.
+
+    Parameters
+    ----------
+    exclude : tuple of str
+        Prefixes of package-relative paths to leave out (``"fusion/"``, ``"cli.py"``).
 
     Returns
     -------
     str
-        Hex digest; it changes with any edit of any module of the installed package.
+        Hex digest; it changes with any edit of any module of the installed package that is
+        not excluded.
     """
     import hashlib
 
     root = Path(__file__).resolve().parent
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
-        digest.update(path.relative_to(root).as_posix().encode())
-        digest.update(path.read_bytes())
+        rel = path.relative_to(root).as_posix()
+        if not rel.startswith(exclude):
+            digest.update(rel.encode())
+            digest.update(path.read_bytes())
     return digest.hexdigest()
 
 

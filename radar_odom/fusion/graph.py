@@ -25,6 +25,7 @@ Jacobians only when asked (gtsam ``python/gtsam/examples/CustomFactorExample.py`
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
 from typing import Any, ClassVar
 
@@ -368,14 +369,17 @@ class _PoseGraph:
         self._bridged.append(not step.measured)
         return graph, values
 
-    def _trajectory(self, values: gtsam.Values, covariance: Any) -> Trajectory:
+    def _trajectory(self, values: gtsam.Values, marginals: Callable[[], Any] | None) -> Trajectory:
+        """Poses from ``values``; covariances from ``marginals()`` (a key -> covariance function),
+        left out when it is None or GTSAM finds the system too ill-conditioned for marginals."""
         n = len(self._times)
         poses = np.array([values.atPose3(X(k)).matrix() for k in range(n)])
         covs = None
-        if covariance:
+        if marginals is not None:
             try:
+                covariance = marginals()
                 covs = np.array([to_gtsam_covariance(covariance(X(k))) for k in range(n)])
-            except RuntimeError:  # GTSAM finds the system too ill-conditioned for marginals
+            except RuntimeError:
                 covs = None
         return Trajectory(np.array(self._times), poses, covs, self.name, np.array(self._bridged))
 
@@ -483,13 +487,9 @@ class GraphBatch(_PoseGraph):
             ([m^2, rad^2]) when ``covariances`` is set, else None.
         """
         result = self.optimize()
-        cov = None
-        if self.covariances:
-            try:
-                cov = gtsam.Marginals(self.graph, result).marginalCovariance
-            except RuntimeError:  # too ill-conditioned for marginals: the poses, without covariances
-                cov = None
-        return self._trajectory(result, cov)
+        if not self.covariances:
+            return self._trajectory(result, None)
+        return self._trajectory(result, lambda: gtsam.Marginals(self.graph, result).marginalCovariance)
 
 
 @register_backend("gtsam-isam2")
@@ -555,5 +555,5 @@ class GraphIsam2(_PoseGraph):
         """
         for _ in range(2):
             self.isam.update()
-        cov = self.isam.marginalCovariance if self.covariances else None
-        return self._trajectory(self.isam.calculateEstimate(), cov)
+        marginals = (lambda: self.isam.marginalCovariance) if self.covariances else None
+        return self._trajectory(self.isam.calculateEstimate(), marginals)
