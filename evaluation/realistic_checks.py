@@ -1,0 +1,161 @@
+"""What the proposed estimator's frame gates change, and how honest its covariance is on the scenes.
+
+    python evaluation/realistic_checks.py gates
+    python evaluation/realistic_checks.py covariance
+    python evaluation/realistic_checks.py calibration RUN_DIR
+
+``gates``: `yuan` (and `yuan-pattern-search`) with and without the frame gates
+(``max_doppler_disagreement``, ``max_rate_radps``) on case A trials 0-29 and case B at 60 %
+movers, trials 0-7 (how many estimates differ), and the velocity RMSE on scene1 frames
+400-439 and 150-169 with and without them.
+``covariance``: every 6th frame of 100-399 of scene1 and scene2 through `yuan`: the median
+squared Mahalanobis velocity error (chi^2(3) median 2.37) by the number of inlier cells.
+``calibration``: from the ``estimates/*.json`` of a ``radar-odom evaluate`` run, per scene
+and method, percentiles of |error| / sigma of vx, vy, vz.
+
+Writes ``evaluation/results/realistic_checks_<part>.md`` and prints the same text.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from _bench import write_result  # noqa: E402
+
+from radar_odom.egomotion.base import make_estimator  # noqa: E402
+
+NO_GATES = {"max_doppler_disagreement": None, "max_rate_radps": None}
+SCENE1_FRAMES = list(range(400, 440)) + list(range(150, 170))
+
+
+def _truth(frame) -> np.ndarray:
+    return np.concatenate([frame.truth.velocity_mps, frame.truth.angular_velocity_radps])
+
+
+def gates() -> list[str]:
+    """Estimates with and without the frame gates (see the module notes)."""
+    from radar_odom.montecarlo import CASES, TrialSpec, simulate_trial
+    from radar_odom.scenes import open_drive
+
+    lines = ["| draws | method | estimates that differ |", "|---|---|---:|"]
+    for case, point, trials, methods in (
+        ("A", 0, 30, ("yuan", "yuan-pattern-search")),
+        ("B", 3, 8, ("yuan",)),
+    ):
+        c = CASES[case]
+        frames = [
+            simulate_trial(TrialSpec(0, point, k, c.points[point], c.radar, methods))[0]
+            for k in range(trials)
+        ]
+        for m in methods:
+            on, off = make_estimator(m), make_estimator(m, **NO_GATES)
+            changed = sum(
+                not np.array_equal(on.process_frame(f).twist, off.process_frame(f).twist, equal_nan=True)
+                for f in frames
+            )
+            point_label = "" if c.points[point].label == case else f" {c.points[point].label}"
+            label = f"case {case}{point_label}, trials 0-{trials - 1}"
+            lines.append(f"| {label} | `{m}` | {changed} of {trials} |")
+    drive = open_drive("scene1")
+    frames = [drive.frame(k) for k in SCENE1_FRAMES]
+    lines += [
+        "",
+        "scene1 frames 400-439 and 150-169, `yuan`:",
+        "",
+        "| gates | valid | RMSE vx | vy | vz [m/s] | Doppler fallbacks |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for label, options in (("off", NO_GATES), ("on (default)", {})):
+        est = make_estimator("yuan", **options)
+        results = [(est.process_frame(f), f) for f in frames]
+        err = np.array([r.twist[:3] - _truth(f)[:3] for r, f in results if r.valid])
+        fallbacks = sum(r.valid and r.diagnostics.get("velocity_source") == "doppler" for r, _ in results)
+        rmse = np.sqrt(np.mean(err**2, axis=0))
+        lines.append(
+            f"| {label} | {len(err)} | {rmse[0]:.3f} | {rmse[1]:.3f} | {rmse[2]:.3f} | {fallbacks} |"
+        )
+    return lines
+
+
+def covariance() -> list[str]:
+    """Median squared Mahalanobis velocity error of `yuan` on the scenes, by inlier count."""
+    from radar_odom.scenes import open_drive
+
+    rows = []
+    for scene in ("scene1", "scene2"):
+        drive, est = open_drive(scene), make_estimator("yuan")
+        for k in range(100, 400, 6):
+            frame = drive.frame(k)
+            r = est.process_frame(frame)
+            if r.valid:
+                e = r.velocity_mps - frame.truth.velocity_mps
+                m2 = float(e @ np.linalg.solve(r.covariance[:3, :3], e))
+                rows.append(
+                    (m2, r.diagnostics["velocity_inliers"], r.diagnostics["velocity_source"] == "doppler")
+                )
+    m2, inliers, doppler = (np.array(c) for c in zip(*rows))
+    lines = [
+        f"{len(rows)} valid frames (every 6th of 100-399, scene1 and scene2); chi^2(3) median 2.37.",
+        "",
+        "| frames | n | median squared Mahalanobis velocity error |",
+        "|---|---:|---:|",
+        f"| all | {m2.size} | {np.median(m2):.1f} |",
+    ]
+    for lo, hi in ((0, 8), (8, 12), (12, 20), (20, 10**6)):
+        sel = (inliers >= lo) & (inliers < hi)
+        if sel.any():
+            name = f"{lo}+ inliers" if hi == 10**6 else f"{lo}-{hi - 1} inliers"
+            lines.append(f"| {name} | {sel.sum()} | {np.median(m2[sel]):.1f} |")
+    if doppler.any():
+        lines.append(f"| Doppler fallback | {doppler.sum()} | {np.median(m2[doppler]):.1f} |")
+    return lines
+
+
+def calibration(run: Path) -> list[str]:
+    """Percentiles of |error| / sigma, and cells used, per scene and method from a run's estimates."""
+    lines = [
+        "| scene / method | cells used (median) | p50 vx, vy, vz | p90 vx, vy, vz |",
+        "|---|---:|---|---|",
+    ]
+    for path in sorted((run / "estimates").glob("*.json")):
+        z, cells = [], []
+        for item in json.loads(path.read_text()):
+            if item["valid"]:
+                err = np.array(item["error"]["velocity_mps"], dtype=float)
+                std = np.sqrt(np.diag(np.array(item["covariance"], dtype=float))[:3])
+                z.append(np.abs(err) / std)
+                cells.append(item["n_detections"])
+        if z:
+            p50, p90 = np.percentile(np.array(z), [50, 90], axis=0)
+            fmt = lambda p: ", ".join(f"{x:.1f}" for x in p)  # noqa: E731
+            name = path.stem.replace("__", " / ")
+            lines.append(f"| {name} | {np.median(cells):.0f} | {fmt(p50)} | {fmt(p90)} |")
+    return lines
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("part", choices=("gates", "covariance", "calibration"))
+    p.add_argument("run", nargs="?", type=Path, help="output folder of radar-odom evaluate (calibration)")
+    args = p.parse_args()
+    if args.part == "calibration":
+        if args.run is None or not (args.run / "estimates").is_dir():
+            p.error("calibration needs RUN_DIR, the --out folder of a radar-odom evaluate run")
+        lines = [f"`python evaluation/realistic_checks.py calibration {args.run}`", ""] + calibration(
+            args.run
+        )
+    else:
+        lines = [f"`python evaluation/realistic_checks.py {args.part}`", ""] + globals()[args.part]()
+    write_result(f"realistic_checks_{args.part}.md", "\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
