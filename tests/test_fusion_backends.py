@@ -125,7 +125,7 @@ def test_fuse_errors(drive):
         fuse(est, "kalman")
     with pytest.raises(ConfigError, match="expected imu=ImuMeasurements"):
         fuse(est, "gtsam-imu")
-    with pytest.raises(ConfigError, match="only used by 'gtsam-imu'"):
+    with pytest.raises(ConfigError, match="only used by the back ends that need one .*gtsam-imu"):
         fuse(est, "ekf", imu=imu)
     with pytest.raises(ConfigError, match="expected a finite 4 x 4 pose"):
         fuse(est, "ekf", extrinsics=np.eye(3))
@@ -174,7 +174,7 @@ def test_doppler_only_estimates_through_a_lever_arm_stay_accurate():
     extrinsics[:3, 3] = [2.0, -0.9, 0.5]
     cov = np.diag([1e-6, 2e-6, 3e-6, 1e6, 1e6, 1e6])
     estimates = [EgoMotion(0.0185 * k, [0.1, 8.0, 0.0], [0.0, 0.0, 0.0], cov, 20, True) for k in range(5)]
-    steps = make_steps(estimates, extrinsics, 10.0, (np.inf, np.inf, np.inf, 1, 1, 1))
+    steps = make_steps(estimates, extrinsics, FusionConfig(twist_prior_std=(np.inf, np.inf, np.inf, 1, 1, 1)))
     for step in steps:
         np.testing.assert_allclose(step.twist[:3], extrinsics[:3, :3] @ [0.1, 8.0, 0.0], atol=1e-6)
         np.testing.assert_allclose(step.twist[3:], 0.0, atol=1e-9)

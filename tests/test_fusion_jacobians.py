@@ -12,7 +12,6 @@ from radar_odom.fusion.ekf import ekf_measurement, ekf_measurement_jacobian, ekf
 from radar_odom.fusion.graph import (
     error_body_velocity,
     error_constant_twist,
-    error_nonholonomic,
     to_gtsam_twist,
 )
 from radar_odom.motion import ConstantTwistMotion, se3_exp, se3_log
@@ -81,24 +80,6 @@ def test_constant_twist_factor_jacobians(index):
 
     _, jac = _eval(err, [0, 1, 2], values_with(poses[index]), True)
     num = numericalDerivative11(lambda p: _eval(err, [0, 1, 2], values_with(p), False)[0], poses[index])
-    np.testing.assert_allclose(jac[index], num, rtol=1e-5, atol=1e-5)
-
-
-@pytest.mark.parametrize("index", [0, 1])
-def test_nonholonomic_factor_jacobians(index):
-    rng = np.random.default_rng(RNG_SEED + 10 + index)
-    p0 = _random_pose(rng)
-    poses = [p0, p0.compose(gtsam.Pose3.Expmap(rng.normal(size=6) * 0.2))]
-    err = partial(error_nonholonomic, 0.02)
-
-    def values_with(p):
-        values = gtsam.Values()
-        for k, q in enumerate(poses):
-            values.insert(k, p if k == index else q)
-        return values
-
-    _, jac = _eval(err, [0, 1], values_with(poses[index]), True)
-    num = numericalDerivative11(lambda p: _eval(err, [0, 1], values_with(p), False)[0], poses[index])
     np.testing.assert_allclose(jac[index], num, rtol=1e-5, atol=1e-5)
 
 

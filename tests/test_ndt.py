@@ -176,3 +176,24 @@ def test_registry_and_errors():
         ndt_register(np.zeros((10, 2)), np.zeros((10, 3)))
     with pytest.raises(DataFormatError, match="finite"):
         ndt_register(np.full((10, 2), np.nan), np.zeros((10, 2)))
+
+
+def test_convergence_is_judged_by_the_projects_own_criterion():
+    """An optimiser's success flag changes between releases; the registration's ``converged``
+    is the project's stationarity test, so a run cut short is not converged and a finished one is."""
+    rng = np.random.default_rng(5)
+    ref = _scene(rng)
+    t, rot = np.array([0.4, -0.25]), euler_to_rotation(0, 0, np.deg2rad(2.0))[:2, :2]
+    moving = (ref - t) @ rot + rng.normal(0, NOISE_M, ref.shape)
+    cut = ndt_register(ref, moving, NdtConfig(max_iterations=2, association_passes=1))
+    full = ndt_register(ref, moving, NdtConfig(association_passes=1))
+    assert not cut.converged and full.converged
+
+
+def test_stationarity_test_on_a_quadratic():
+    from radar_odom.egomotion.ndt import _stationary
+
+    h_inv = np.diag([0.5, 2.0])
+    assert _stationary(-10.0, np.array([1e-6, -1e-6]), h_inv)
+    assert not _stationary(-10.0, np.array([1e-2, 0.0]), h_inv)
+    assert not _stationary(-10.0, np.array([np.nan, 0.0]), h_inv)

@@ -184,7 +184,8 @@ class NdtRegistration:
     score: float
     """NDT score at the solution (larger is better)."""
     converged: bool
-    """Whether the last optimisation reported success."""
+    """Whether the last optimisation ended at a stationary point by the project's own test
+    (the decrease a Newton step would still bring is negligible; not the optimiser's flag)."""
     iterations: int
     """Optimiser iterations over all association passes."""
 
@@ -356,6 +357,28 @@ def _mahalanobis(
     return out
 
 
+
+_STATIONARY_RELATIVE_DECREASE = 1e-9
+"""A registration has converged when the decrease still predicted by a Newton step is at most
+this share of the score's magnitude (see :func:`_stationary`)."""
+
+
+def _stationary(score: float, gradient: NDArray[np.float64], inverse_hessian: NDArray[np.float64]) -> bool:
+    """The project's own convergence test of a minimisation, independent of the optimiser's flag.
+
+    A quasi-Newton run ends with ``success = False`` when its line search can no longer make
+    progress in floating point ("precision loss"), which happens at an optimum as much as away
+    from it, and depends on the optimiser's release. Instead: the decrease a Newton step
+    would still bring, ``g^T H^-1 g / 2`` with the optimiser's inverse-Hessian estimate, is
+    negligible against the score.
+    """
+    g = np.asarray(gradient, dtype=np.float64)
+    h_inv = np.asarray(inverse_hessian, dtype=np.float64)
+    if not (np.all(np.isfinite(g)) and np.all(np.isfinite(h_inv)) and math.isfinite(score)):
+        return False
+    predicted = 0.5 * abs(float(g @ h_inv @ g))
+    return predicted <= _STATIONARY_RELATIVE_DECREASE * max(abs(score), 1e-12)
+
 def ndt_register(
     reference: ArrayLike,
     moving: ArrayLike,
@@ -459,7 +482,8 @@ def ndt_register(
         if pairs[0].size == 0:
             raise EstimationError("NDT: no moving point lies near a distribution of the reference scan")
         res = minimize(cost, p, args=pairs, jac=True, method="BFGS", options={"maxiter": cfg.max_iterations})
-        p, converged, iterations = res.x, bool(res.success), iterations + int(res.nit)
+        p, iterations = res.x, iterations + int(res.nit)
+        converged = _stationary(res.fun, res.jac, res.hess_inv)
 
     step = float(np.linalg.norm(p[:d] - p0[:d]))
     limit = cfg.cell_size_m if cfg.max_translation_m is None else cfg.max_translation_m

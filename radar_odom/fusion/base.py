@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
@@ -48,6 +48,11 @@ __all__ = [
     "radar_to_body_twist",
     "interval_bounds",
     "make_steps",
+    "StepBuilder",
+    "OnlineBounds",
+    "PoseEstimate",
+    "VehicleDynamics",
+    "VehicleModel",
     "apply_twist_prior",
     "propagate_pose_covariance",
     "as_pose",
@@ -73,11 +78,114 @@ class RadarStep:
     """(6, 6) covariance of ``twist`` (order vx vy vz wx wy wz) [(m/s)^2, (rad/s)^2]."""
     measured: bool
     """True when the twist comes from a valid estimate; False when the interval was bridged."""
+    radar_twist: NDArray[np.float64] | None = None
+    """(6,) the radar's own estimate (radar frame, before any prior) for back ends that model
+    the lever arm themselves (``gtsam-imu``, ``ekf-imu``); None for a bridged step."""
+    radar_covariance: NDArray[np.float64] | None = None
+    """(6, 6) its covariance; None for a bridged step."""
+    extrinsics: NDArray[np.float64] | None = None
+    """(4, 4) radar pose in the body frame ``T_br``; None for a bridged step."""
 
     @property
     def dt_s(self) -> float:
         """Length of the interval [s]."""
         return self.t_end_s - self.t_start_s
+
+
+@dataclass(frozen=True)
+class VehicleDynamics:
+    """The motion a platform makes, stated in physical terms; the motion prior follows from it.
+
+    The prior of every back end models the body twist as a random walk driven by white
+    acceleration noise of power spectral density ``q`` (:attr:`FusionConfig.twist_psd`). A
+    real acceleration of standard deviation ``sigma`` that stays correlated for about ``tau``
+    (an exponential autocorrelation) changes the velocity over a long time ``T`` by a variance
+    of ``2 sigma^2 tau T``, so ``q = 2 sigma^2 tau``. The presets are what the platforms do;
+    ``evaluation/fusion_prior_sweep.py`` draws the ATE of the built-in scenes against a
+    factor on ``q`` to show that the car preset sits where the trajectories do not depend on it.
+
+    Raises
+    ------
+    ConfigError
+        If a field is not a finite positive number.
+    """
+
+    accel_std_mps2: float = 1.5
+    """Standard deviation of the body's linear acceleration [m/s^2] (a car: gentle braking
+    and accelerating about 1-2 m/s^2, hard braking 5-8)."""
+    angular_accel_std_radps2: float = 0.3
+    """Standard deviation of the body's angular acceleration [rad/s^2] (a car entering a bend:
+    yaw rate 0.3 rad/s reached in about a second)."""
+    correlation_time_s: float = 1.0
+    """How long an acceleration typically lasts [s] (a manoeuvre)."""
+
+    def __post_init__(self) -> None:
+        for name in ("accel_std_mps2", "angular_accel_std_radps2", "correlation_time_s"):
+            _require_positive("VehicleDynamics", name, getattr(self, name))
+
+    @classmethod
+    def car(cls) -> "VehicleDynamics":
+        """A road vehicle: 1.5 m/s^2, 0.3 rad/s^2, manoeuvres of about 1 s (the default)."""
+        return cls(1.5, 0.3, 1.0)
+
+    @classmethod
+    def handheld(cls) -> "VehicleDynamics":
+        """A rig carried by a person: 3 m/s^2, 3 rad/s^2, steps and turns of about 0.3 s."""
+        return cls(3.0, 3.0, 0.3)
+
+    @property
+    def twist_psd(self) -> NDArray[np.float64]:
+        """(6,) ``q = 2 sigma^2 tau`` for (v, omega) [m^2/s^3 x 3, rad^2/s^3 x 3]."""
+        lin = 2 * self.accel_std_mps2**2 * self.correlation_time_s
+        ang = 2 * self.angular_accel_std_radps2**2 * self.correlation_time_s
+        return np.array([lin] * 3 + [ang] * 3)
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """A wheeled vehicle whose body frame sits at the rear axle, x forward, z up.
+
+    Such a body neither slides sideways nor moves vertically, and barely rolls or pitches:
+    its twist is (vx, 0, 0, 0, 0, wz) up to the small deviations below, which enter as a
+    zero-mean prior on those four components, fused once with each radar estimate (in
+    information form, see :class:`StepBuilder`). Through the radar's lever arm this gives
+    the yaw rate from the lateral velocity of a radar that does not observe rotation
+    (Kellner et al., ITSC 2013: a single Doppler radar mounted away from the rear axle),
+    and a 3-D estimator's own rotation combines with it by its covariance: nothing is
+    counted twice.
+
+    Raises
+    ------
+    ConfigError
+        If a field is not a finite positive number.
+    """
+
+    lateral_std_mps: float = 0.05
+    """Body lateral velocity at the rear axle [m/s] (side slip: about 0.2 deg at 15 m/s in
+    normal driving)."""
+    vertical_std_mps: float = 0.05
+    """Body vertical velocity [m/s] (suspension travel)."""
+    roll_rate_std_radps: float = 0.05
+    """Body roll rate [rad/s]."""
+    pitch_rate_std_radps: float = 0.05
+    """Body pitch rate [rad/s] (braking and bumps)."""
+
+    def __post_init__(self) -> None:
+        for name in ("lateral_std_mps", "vertical_std_mps", "roll_rate_std_radps", "pitch_rate_std_radps"):
+            _require_positive("VehicleModel", name, getattr(self, name))
+
+    @property
+    def twist_std(self) -> NDArray[np.float64]:
+        """(6,) prior standard deviations on (vx, vy, vz, wx, wy, wz); inf where there is none."""
+        return np.array(
+            [math.inf, self.lateral_std_mps, self.vertical_std_mps, self.roll_rate_std_radps,
+             self.pitch_rate_std_radps, math.inf]
+        )
+
+
+def _require_positive(owner: str, name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{owner}.{name}: expected a finite positive number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -87,45 +195,51 @@ class FusionConfig:
     Raises
     ------
     ConfigError
-        If ``robust`` is unknown, a positive field is not finite and positive, or
-        ``twist_prior_std`` is not None or six finite positive values.
+        If ``robust`` is unknown, a positive field is not finite and positive,
+        ``twist_prior_std`` is not None or six positive values, or ``dynamics`` / ``vehicle``
+        have the wrong type.
     """
 
     initial_pose_std: float = 1e-6
     """Standard deviation of the prior on the first pose (translation [m] and rotation [rad])."""
-    accel_psd: float = 0.05
-    """Power spectral density of the body acceleration in the constant-twist motion prior
-    [m^2/s^3]: the twist's linear part performs a random walk of variance ``accel_psd * dt``."""
-    angular_accel_psd: float = 1e-3
-    """Power spectral density of the angular acceleration in the motion prior [rad^2/s^3]."""
+    dynamics: VehicleDynamics = field(default_factory=VehicleDynamics.car)
+    """The platform's stated dynamics; they set the motion prior's process noise
+    (:attr:`twist_psd`)."""
+    vehicle: VehicleModel | None = None
+    """The wheeled-vehicle model (body at the rear axle, x forward), or None for a free
+    body. ``radar-odom evaluate`` turns it on for its car drives."""
     robust: str = "none"
     """Robust loss on the radar factors: ``none``, ``huber`` or ``cauchy`` (graph back ends)."""
     robust_k: float = 1.345
     """Tuning constant of the robust loss (in standard deviations)."""
     bridge_inflation: float = 10.0
-    """Factor on the neighbours' covariance for a bridged (invalid) interval."""
+    """Factor on the last valid estimate's covariance for a bridged (invalid) interval; the
+    motion prior's growth since that estimate is added on top."""
     twist_prior_std: tuple[float, float, float, float, float, float] | None = (
         math.inf, math.inf, math.inf, 1.0, 1.0, 1.0
     )
     """Standard deviations of a wide zero-mean prior on every body twist (vx, vy, vz [m/s],
     wx, wy, wz [rad/s]; ``inf``: no prior on that component), fused with each radar estimate
-    before any back end sees it (see :func:`apply_twist_prior`). The default bounds the
-    rotation rates, which Doppler-only methods do not observe (a variance of 1e6), at what a
-    road vehicle does (1 rad/s), and barely moves a rate measured well; there is no prior on
-    the velocity (a zero-mean one would pull a measured speed, and through the lever arm the
-    yaw rate). None turns it off."""
-    nonholonomic_std_mps: float | None = None
-    """When set, graph back ends add a vehicle prior: the body's lateral and vertical velocity
-    (body y, z) are zero with this standard deviation [m/s]. Only for a body frame at a
-    wheeled vehicle's rear axle with x forward; None (off) by default."""
+    before any back end sees it (see :class:`StepBuilder`). The default bounds the rotation
+    rates, which Doppler-only methods do not observe (a variance of 1e6), at what a road
+    vehicle does (1 rad/s), and barely moves a rate measured well; there is no prior on the
+    velocity (a zero-mean one would pull a measured speed). None turns it off."""
+    gate_probability: float = 0.9999
+    """Innovation gate of the filters: a radar twist whose normalised innovation exceeds the
+    chi-square quantile of this probability (degrees of freedom: the observed components) is
+    rejected as an outlier."""
 
     def __post_init__(self) -> None:
         if self.robust not in ("none", "huber", "cauchy"):
             raise ConfigError(f"FusionConfig.robust: expected 'none', 'huber' or 'cauchy', got {self.robust!r}")
-        for name in ("initial_pose_std", "accel_psd", "angular_accel_psd", "robust_k", "bridge_inflation"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ConfigError(f"FusionConfig.{name}: expected a finite positive number, got {value!r}")
+        for name in ("initial_pose_std", "robust_k", "bridge_inflation"):
+            _require_positive("FusionConfig", name, getattr(self, name))
+        if not 0.0 < self.gate_probability < 1.0:
+            raise ConfigError(f"FusionConfig.gate_probability: expected in (0, 1), got {self.gate_probability!r}")
+        if not isinstance(self.dynamics, VehicleDynamics):
+            raise ConfigError(f"FusionConfig.dynamics: expected a VehicleDynamics, got {type(self.dynamics).__name__}")
+        if self.vehicle is not None and not isinstance(self.vehicle, VehicleModel):
+            raise ConfigError(f"FusionConfig.vehicle: expected a VehicleModel or None, got {type(self.vehicle).__name__}")
         if self.twist_prior_std is not None:
             prior = np.asarray(self.twist_prior_std, dtype=np.float64)
             if prior.shape != (6,) or np.any(np.isnan(prior)) or np.any(prior <= 0) or np.all(np.isinf(prior)):
@@ -133,42 +247,79 @@ class FusionConfig:
                     "FusionConfig.twist_prior_std: expected None or 6 positive values (inf: none), "
                     f"got {self.twist_prior_std!r}"
                 )
-        if self.nonholonomic_std_mps is not None and not (
-            np.isfinite(self.nonholonomic_std_mps) and self.nonholonomic_std_mps > 0
-        ):
-            raise ConfigError(f"FusionConfig.nonholonomic_std_mps: expected None or > 0, got {self.nonholonomic_std_mps!r}")
 
     @property
     def twist_psd(self) -> NDArray[np.float64]:
         """(6,) diagonal power spectral density of the twist random walk (v then omega)
-        [m^2/s^3 x 3, rad^2/s^3 x 3]."""
-        return np.array([self.accel_psd] * 3 + [self.angular_accel_psd] * 3)
+        [m^2/s^3 x 3, rad^2/s^3 x 3], from :attr:`dynamics`."""
+        return self.dynamics.twist_psd
+
+    @property
+    def body_prior_information(self) -> NDArray[np.float64] | None:
+        """(6,) diagonal information of the zero-mean body-twist prior fused with each radar
+        estimate: the tighter of ``twist_prior_std`` and the vehicle model per component
+        (0 where neither says anything); None when there is none."""
+        stds = []
+        if self.twist_prior_std is not None:
+            stds.append(np.asarray(self.twist_prior_std, dtype=np.float64))
+        if self.vehicle is not None:
+            stds.append(self.vehicle.twist_std)
+        if not stds:
+            return None
+        return 1.0 / np.min(stds, axis=0) ** 2
+
+
+@dataclass(frozen=True, eq=False)
+class PoseEstimate:
+    """The newest pose as an online back end knows it right after a step (causal)."""
+
+    time_s: float
+    """Time of the pose (the step's end) [s]."""
+    pose: NDArray[np.float64]
+    """(4, 4) body-to-world pose (translation [m])."""
+    covariance: NDArray[np.float64] | None
+    """(6, 6) covariance of its right perturbation (translation [m^2], rotation [rad^2]), or None."""
+    bridged: bool
+    """True when the step that led here had no valid radar estimate."""
 
 
 @runtime_checkable
 class FusionBackend(Protocol):
     """A fusion back end: fed one radar step at a time, it returns a body trajectory.
 
-    Implementations register with :data:`register_backend` and are constructed as
-    ``cls(initial_pose, config, **options)`` (see :func:`~radar_odom.fusion.api.make_backend`).
+    Implementations register with :data:`register_backend`, are constructed as
+    ``cls(initial_pose, config, **options)`` (see :func:`~radar_odom.fusion.api.make_backend`)
+    and answer capability questions through class attributes, so that pipelines never
+    know back ends by name.
     """
 
     name: ClassVar[str]
     """Registered name (set by :data:`register_backend`)."""
+    modes: ClassVar[tuple[str, ...]]
+    """What it can give: ``"online"`` (the newest pose after each step, from the past only)
+    and/or ``"smoothed"`` (every pose from all the steps so far)."""
+    needs_imu: ClassVar[bool]
+    """True when it is constructed with ``imu=ImuMeasurements``."""
 
-    def add(self, step: RadarStep) -> None:
-        """Take in the next update interval (online back ends update their estimate here).
+    def add(self, step: RadarStep) -> PoseEstimate:
+        """Take in the next update interval and return the newest pose as known now.
 
         Parameters
         ----------
         step : RadarStep
             The next interval, starting where the previous one ended: body twist
             [m/s, rad/s] and its (6, 6) covariance.
+
+        Returns
+        -------
+        PoseEstimate
+            The pose at ``step.t_end_s`` from this and the earlier steps only.
         """
         ...
 
     def trajectory(self) -> Trajectory:
-        """The body trajectory at the interval boundaries so far.
+        """The body trajectory at the interval boundaries so far (smoothed where the back
+        end smooths, else the online poses).
 
         Returns
         -------
@@ -414,36 +565,205 @@ def apply_twist_prior(
     return post @ (info @ x), post
 
 
-def make_steps(
-    estimates: Sequence[EgoMotion],
-    extrinsics: ArrayLike | None = None,
-    bridge_inflation: float = 10.0,
-    twist_prior_std: ArrayLike | None = None,
-) -> list[RadarStep]:
-    """Radar steps in the body frame from a sequence of ego-motion estimates.
+_UNINFORMED_STD = (30.0, 30.0, 30.0, 1.0, 1.0, 1.0)
+"""Standard deviations of a bridged step before any valid estimate [m/s, rad/s]: zero twist,
+claiming nothing a road vehicle or a person could not exceed."""
+_PSD_TOLERANCE = 1e-9
+"""Relative tolerance on negative eigenvalues of a claimed covariance (rounding)."""
+
+
+def _check_covariance(estimate: EgoMotion) -> NDArray[np.float64]:
+    """The symmetrised covariance of a valid estimate; a clear error when it is not one."""
+    cov = np.asarray(estimate.covariance, dtype=np.float64)
+    sym = (cov + cov.T) / 2
+    if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12 * max(float(np.max(np.abs(cov))), 1.0)):
+        raise DataFormatError(
+            f"fusion: the estimate at t = {estimate.time_s:.6f} s claims valid, but its covariance "
+            "is not symmetric"
+        )
+    eig = np.linalg.eigvalsh(sym)
+    if eig[0] < -_PSD_TOLERANCE * max(eig[-1], 0.0) or eig[-1] <= 0:
+        raise DataFormatError(
+            f"fusion: the estimate at t = {estimate.time_s:.6f} s claims valid, but its covariance is "
+            f"not positive semi-definite (eigenvalues {eig[0]:.3g} .. {eig[-1]:.3g}); expected a covariance"
+        )
+    return sym
+
+
+def _is_valid(estimate: EgoMotion) -> bool:
+    return bool(estimate.valid and np.all(np.isfinite(estimate.twist)) and np.all(np.isfinite(estimate.covariance)))
+
+
+class StepBuilder:
+    """Radar estimates to body-frame :class:`RadarStep` objects, one at a time and causally.
+
+    Each valid estimate is fused, in information form and in the radar frame (where its
+    covariance is best conditioned), with the zero-mean body-twist prior of the
+    configuration (:attr:`FusionConfig.body_prior_information`: the rotation bound and, when
+    set, the vehicle model), then mapped to the body with the extrinsics. An invalid
+    estimate claims nothing: its interval is bridged from the past only, at the last valid
+    body twist with ``bridge_inflation`` times its covariance plus the motion prior's growth
+    since it (``twist_psd * elapsed``); before any valid estimate, at zero twist with
+    :data:`_UNINFORMED_STD`.
 
     Parameters
     ----------
-    estimates : sequence of EgoMotion, strictly increasing times, at least two and one valid.
-    extrinsics : (4, 4) radar pose in the body frame; identity (body = radar) when None.
-    bridge_inflation : factor on the covariance of a bridged interval.
-    twist_prior_std : (6,) standard deviations of a zero-mean prior on the body twist, fused
-        with each valid estimate (:func:`apply_twist_prior`, in the radar frame with the prior
-        mapped there, where the estimate's covariance is best conditioned); none when None.
+    extrinsics : (4, 4) array, optional
+        Radar pose in the body frame ``T_br``; identity (body = radar) when None.
+    config : FusionConfig, optional
+        Priors and bridging; defaults when None.
+
+    Raises
+    ------
+    ConfigError
+        If ``extrinsics`` is not a rigid transform.
+    """
+
+    def __init__(self, extrinsics: ArrayLike | None = None, config: FusionConfig | None = None) -> None:
+        self.config = config or FusionConfig()
+        self.extrinsics = as_pose("extrinsics", extrinsics)
+        self._adjoint = adjoint(self.extrinsics)
+        info = self.config.body_prior_information
+        # The body prior's information seen from the radar: A^T Lambda_b A.
+        self._prior_radar = None if info is None else self._adjoint.T @ np.diag(info) @ self._adjoint
+        self._last: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    def push(self, estimate: EgoMotion, t_start_s: float, t_end_s: float) -> RadarStep:
+        """The body step of one estimate over ``[t_start_s, t_end_s]``.
+
+        Parameters
+        ----------
+        estimate : EgoMotion
+            The radar's estimate of this interval (valid or not).
+        t_start_s, t_end_s : float
+            The interval's boundaries [s], ``t_end_s > t_start_s``.
+
+        Returns
+        -------
+        RadarStep
+            ``measured = True`` with the fused body twist for a valid estimate; the bridged
+            step otherwise.
+
+        Raises
+        ------
+        DataFormatError
+            If ``estimate`` is not an EgoMotion, the interval is empty, or a valid estimate's
+            covariance is not a covariance (asymmetric or not positive semi-definite).
+        """
+        if not isinstance(estimate, EgoMotion):
+            raise DataFormatError(f"fusion: expected an EgoMotion, got {type(estimate).__name__}")
+        if not (math.isfinite(t_start_s) and math.isfinite(t_end_s) and t_end_s > t_start_s):
+            raise DataFormatError(f"fusion: expected an interval with t_end > t_start, got [{t_start_s}, {t_end_s}]")
+        t_mid = (t_start_s + t_end_s) / 2
+        if not _is_valid(estimate):
+            if self._last is None:
+                twist, cov = np.zeros(6), np.diag(np.square(_UNINFORMED_STD))
+            else:
+                t_last, twist, cov_last = self._last
+                cov = self.config.bridge_inflation * cov_last + np.diag(self.config.twist_psd) * max(t_mid - t_last, 0.0)
+            return RadarStep(float(t_start_s), float(t_end_s), twist.copy(), cov, False)
+        cov_r = _check_covariance(estimate) + _TWIST_VARIANCE_FLOOR * np.eye(6)
+        twist_r = estimate.twist
+        if self._prior_radar is not None:
+            twist_r, cov_r = apply_twist_prior(twist_r, cov_r, self._prior_radar)
+        twist_b, cov_b = self._adjoint @ twist_r, self._adjoint @ cov_r @ self._adjoint.T
+        cov_b = (cov_b + cov_b.T) / 2
+        self._last = (t_mid, twist_b, cov_b)
+        return RadarStep(
+            float(t_start_s), float(t_end_s), twist_b, cov_b, True,
+            estimate.twist, (estimate.covariance + estimate.covariance.T) / 2, self.extrinsics,
+        )
+
+
+class OnlineBounds:
+    """Step boundaries for estimates that arrive one at a time (nothing from the future).
+
+    A step starts where the previous one ended and ends half the last spacing of estimate
+    times after its estimate; the first spans ``first_interval_s`` centred on its estimate.
+    With evenly spaced estimates these are the boundaries of :func:`interval_bounds`.
+
+    Parameters
+    ----------
+    first_interval_s : float
+        Length of the first step [s] (a frame period).
+
+    Raises
+    ------
+    ConfigError
+        If ``first_interval_s`` is not a finite positive number.
+    """
+
+    def __init__(self, first_interval_s: float) -> None:
+        _require_positive("OnlineBounds", "first_interval_s", first_interval_s)
+        self.first_interval_s = float(first_interval_s)
+        self._last_time: float | None = None
+        self._end: float | None = None
+
+    def next(self, time_s: float) -> tuple[float, float]:
+        """Boundaries ``(t_start, t_end)`` of the step of an estimate at ``time_s``.
+
+        Parameters
+        ----------
+        time_s : float
+            The estimate's time [s], later than the previous one's.
+
+        Returns
+        -------
+        (float, float)
+            The step's start and end [s].
+
+        Raises
+        ------
+        DataFormatError
+            If ``time_s`` is not finite or not later than the previous estimate's time (or
+            not later than the previous step's end).
+        """
+        if not math.isfinite(time_s):
+            raise DataFormatError(f"fusion: expected a finite estimate time, got {time_s!r}")
+        if self._last_time is None or self._end is None:
+            start, end = time_s - self.first_interval_s / 2, time_s + self.first_interval_s / 2
+        else:
+            if not (time_s > self._last_time and time_s > self._end):
+                raise DataFormatError(
+                    f"fusion: estimate times must increase past the previous step's end; got "
+                    f"{time_s:.6f} s after an estimate at {self._last_time:.6f} s (step end {self._end:.6f} s)"
+                )
+            start = self._end
+            end = time_s + (time_s - self._last_time) / 2
+        self._last_time, self._end = float(time_s), float(end)
+        return float(start), float(end)
+
+
+def make_steps(
+    estimates: Sequence[EgoMotion],
+    extrinsics: ArrayLike | None = None,
+    config: FusionConfig | None = None,
+) -> list[RadarStep]:
+    """Radar steps in the body frame from a sequence of ego-motion estimates (batch use).
+
+    The boundaries are those of :func:`interval_bounds`; each step is made by one
+    :class:`StepBuilder`, so a step depends only on its own and earlier estimates (invalid
+    ones are bridged from the past).
+
+    Parameters
+    ----------
+    estimates : sequence of EgoMotion
+        Strictly increasing times, at least two, at least one valid.
+    extrinsics : (4, 4) array, optional
+        Radar pose in the body frame; identity (body = radar) when None.
+    config : FusionConfig, optional
+        Priors and bridging; defaults when None.
 
     Returns
     -------
-    list of RadarStep, one per estimate. An invalid estimate claims nothing; its interval
-    is bridged at constant velocity with the mean twist of the nearest valid estimates
-    before and after it, and a covariance of ``bridge_inflation`` times their mean
-    covariance plus the square of their difference; such a step has ``measured = False``.
-    Does not modify its inputs.
+    list of RadarStep
+        One per estimate. Does not modify its inputs.
 
     Raises
     ------
     DataFormatError
-        If an item is not an :class:`~radar_odom.egomotion.base.EgoMotion` or the times are
-        not strictly increasing (at least two).
+        If an item is not an :class:`~radar_odom.egomotion.base.EgoMotion`, the times are
+        not strictly increasing (at least two), or a valid estimate's covariance is not one.
     EstimationError
         If no estimate is valid.
     ConfigError
@@ -452,37 +772,7 @@ def make_steps(
     if not all(isinstance(e, EgoMotion) for e in estimates):
         raise DataFormatError("fusion: expected a sequence of EgoMotion")
     bounds = interval_bounds([e.time_s for e in estimates])
-    t_br = as_pose("extrinsics", extrinsics)
-    valid = [bool(e.valid and np.all(np.isfinite(e.twist)) and np.all(np.isfinite(e.covariance))) for e in estimates]
-    if not any(valid):
+    if not any(_is_valid(e) for e in estimates):
         raise EstimationError(f"fusion: expected at least one valid estimate, got 0 of {len(estimates)}")
-    prior_radar = None
-    if twist_prior_std is not None:  # the body prior's information seen from the radar: A^T Lambda_b A
-        a = adjoint(t_br)
-        prior_radar = a.T @ np.diag(1.0 / np.asarray(twist_prior_std, dtype=np.float64) ** 2) @ a
-    body: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = []
-    for e, ok in zip(estimates, valid):
-        if not ok:
-            body.append(None)
-            continue
-        cov = (e.covariance + e.covariance.T) / 2 + _TWIST_VARIANCE_FLOOR * np.eye(6)
-        twist_r = e.twist
-        if prior_radar is not None:  # in the radar frame, where the covariance is best conditioned
-            twist_r, cov = apply_twist_prior(twist_r, cov, prior_radar)
-        body.append(radar_to_body_twist(twist_r, cov, t_br))
-    idx_valid = np.flatnonzero(valid)
-    steps = []
-    for k, item in enumerate(body):
-        if item is None:
-            before = idx_valid[idx_valid < k]
-            after = idx_valid[idx_valid > k]
-            nbrs = [body[int(before[-1])]] if before.size else []
-            nbrs += [body[int(after[0])]] if after.size else []
-            twists = np.array([n[0] for n in nbrs])  # type: ignore[index]
-            twist = twists.mean(axis=0)
-            spread = np.diag(np.ptp(twists, axis=0) ** 2)
-            cov = bridge_inflation * np.mean([n[1] for n in nbrs], axis=0) + spread  # type: ignore[index]
-            steps.append(RadarStep(float(bounds[k]), float(bounds[k + 1]), twist, cov, False))
-        else:
-            steps.append(RadarStep(float(bounds[k]), float(bounds[k + 1]), item[0], item[1], True))
-    return steps
+    builder = StepBuilder(extrinsics, config)
+    return [builder.push(e, float(bounds[k]), float(bounds[k + 1])) for k, e in enumerate(estimates)]

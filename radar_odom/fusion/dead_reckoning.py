@@ -8,7 +8,14 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike
 
-from radar_odom.fusion.base import FusionConfig, RadarStep, as_pose, propagate_pose_covariance, register_backend
+from radar_odom.fusion.base import (
+    FusionConfig,
+    PoseEstimate,
+    RadarStep,
+    as_pose,
+    propagate_pose_covariance,
+    register_backend,
+)
 from radar_odom.fusion.trajectory import Trajectory
 from radar_odom.motion import se3_exp
 
@@ -32,6 +39,9 @@ class DeadReckoning:
 
     name: ClassVar[str]
     """Registered name, ``"dead-reckoning"``."""
+    modes: ClassVar[tuple[str, ...]] = ("online",)
+    """Causal by construction: the online poses are the only ones."""
+    needs_imu: ClassVar[bool] = False
 
     def __init__(self, initial_pose: ArrayLike | None = None, config: FusionConfig | None = None) -> None:
         self.config = config or FusionConfig()
@@ -40,7 +50,7 @@ class DeadReckoning:
         self._times: list[float] = []
         self._bridged = [False]
 
-    def add(self, step: RadarStep) -> None:
+    def add(self, step: RadarStep) -> PoseEstimate:
         """Integrate one interval.
 
         Parameters
@@ -49,6 +59,11 @@ class DeadReckoning:
             Body twist [m/s, rad/s] over ``[t_start_s, t_end_s]`` and its covariance; the
             pose becomes ``T exp(xi dt)`` and its covariance is propagated with
             :func:`~radar_odom.fusion.base.propagate_pose_covariance`.
+
+        Returns
+        -------
+        PoseEstimate
+            The integrated pose at ``step.t_end_s``.
         """
         if not self._times:
             self._times.append(step.t_start_s)
@@ -56,6 +71,7 @@ class DeadReckoning:
         self._covs.append(propagate_pose_covariance(self._covs[-1], step.twist, step.covariance, step.dt_s))
         self._times.append(step.t_end_s)
         self._bridged.append(not step.measured)
+        return PoseEstimate(step.t_end_s, self._poses[-1].copy(), self._covs[-1].copy(), not step.measured)
 
     def trajectory(self) -> Trajectory:
         """The integrated trajectory with its propagated covariances.

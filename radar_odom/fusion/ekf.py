@@ -32,6 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 from radar_odom.errors import ConfigError
 from radar_odom.fusion.base import (
     FusionConfig,
+    PoseEstimate,
     RadarStep,
     adjoint,
     as_pose,
@@ -210,6 +211,9 @@ class EkfBackend:
 
     name: ClassVar[str]
     """Registered name, ``"ekf"``."""
+    modes: ClassVar[tuple[str, ...]] = ("online",)
+    """A filter: its poses are online estimates."""
+    needs_imu: ClassVar[bool] = False
 
     def __init__(self, initial_pose: ArrayLike | None = None, config: FusionConfig | None = None) -> None:
         self.config = config or FusionConfig()
@@ -220,7 +224,7 @@ class EkfBackend:
         self._times: list[float] = []
         self._bridged = [False]
 
-    def add(self, step: RadarStep) -> None:
+    def add(self, step: RadarStep) -> PoseEstimate:
         """One filter cycle for the interval.
 
         Parameters
@@ -228,6 +232,11 @@ class EkfBackend:
         step : RadarStep
             Its twist [m/s, rad/s] and covariance update the filter, which then predicts over
             ``step.dt_s`` [s].
+
+        Returns
+        -------
+        PoseEstimate
+            The predicted pose at ``step.t_end_s`` with its covariance.
         """
         if not self._times:
             self._times.append(step.t_start_s)
@@ -237,6 +246,7 @@ class EkfBackend:
         self._covs.append(self.filter.covariance[:6, :6])
         self._times.append(step.t_end_s)
         self._bridged.append(not step.measured)
+        return PoseEstimate(step.t_end_s, self._poses[-1].copy(), self._covs[-1].copy(), not step.measured)
 
     def trajectory(self) -> Trajectory:
         """Filtered poses at the boundaries with their marginal covariances.

@@ -14,8 +14,8 @@ One Pose3 variable ``X_k`` per update boundary (see :mod:`radar_odom.fusion.base
   ``diag(q) (dt_{k-1} + dt_k) / 2`` (the twist performs a random walk). Without it a chain of
   between factors has the dead-reckoning solution; with it the smoother averages the white
   noise of consecutive twists (it cannot remove the drift of integrated white noise).
-* Optional vehicle prior (``FusionConfig.nonholonomic_std_mps``): zero body lateral and
-  vertical velocity, a CustomFactor on ``(X_k, X_{k+1})``.
+* The vehicle model (``FusionConfig.vehicle``) is not a factor here: it is fused once with
+  each radar estimate before the step reaches the graph (:class:`~radar_odom.fusion.base.StepBuilder`).
 
 A bridged step (invalid estimate) enters with its inflated covariance.
 
@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from radar_odom.errors import EstimationError
-from radar_odom.fusion.base import FusionConfig, RadarStep, as_pose, register_backend
+from radar_odom.fusion.base import FusionConfig, PoseEstimate, RadarStep, as_pose, register_backend
 from radar_odom.fusion.trajectory import Trajectory
 from radar_odom.motion import hat
 
@@ -46,8 +46,6 @@ __all__ = [
     "radar_between_factor",
     "constant_twist_factor",
     "body_velocity_factor",
-    "error_nonholonomic",
-    "nonholonomic_factor",
     "GraphBatch",
     "GraphIsam2",
 ]
@@ -191,58 +189,6 @@ def error_constant_twist(
     return l1 / dt_s[0] - l2 / dt_s[1]
 
 
-def error_nonholonomic(
-    dt_s: float, this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None
-) -> NDArray[np.float64]:
-    """Vehicle prior on two consecutive poses: body lateral and vertical mean velocity (2,).
-
-    ``e = [Log(X_0^-1 X_1)]_{v_y, v_z} / dt`` (GTSAM tangent indices 4 and 5).
-
-    Parameters
-    ----------
-    dt_s : float
-        Length of the interval [s] (bound with :func:`functools.partial`).
-    this : gtsam.CustomFactor
-        The factor being evaluated (gives its keys).
-    values : gtsam.Values
-        Current estimates of the variables.
-    jacobians : list or None
-        Filled with one Jacobian per key when not None (GTSAM asks only when linearising).
-
-    Returns
-    -------
-    (2,) array
-        Mean body lateral and vertical velocity [m/s].
-    """
-    x0, x1 = (values.atPose3(k) for k in this.keys())
-    ha, hb, hl = (np.zeros((6, 6), order="F") for _ in range(3))
-    log = gtsam.Pose3.Logmap(x0.between(x1, ha, hb), hl)
-    if jacobians is not None:
-        jacobians[0] = (hl @ ha)[4:] / dt_s
-        jacobians[1] = (hl @ hb)[4:] / dt_s
-    return log[4:] / dt_s
-
-
-def nonholonomic_factor(k0: int, k1: int, dt_s: float, config: FusionConfig) -> gtsam.CustomFactor:
-    """The vehicle prior of :func:`error_nonholonomic` with ``config.nonholonomic_std_mps``.
-
-    Parameters
-    ----------
-    k0, k1 : int
-        Keys of the two poses.
-    dt_s : float
-        Time between them [s].
-    config : FusionConfig
-        Gives ``nonholonomic_std_mps`` [m/s] (must not be None).
-
-    Returns
-    -------
-    gtsam.CustomFactor
-    """
-    noise = gtsam.noiseModel.Isotropic.Sigma(2, float(config.nonholonomic_std_mps))
-    return gtsam.CustomFactor(noise, [k0, k1], partial(error_nonholonomic, float(dt_s)))
-
-
 def radar_between_factor(k0: int, k1: int, step: RadarStep, config: FusionConfig) -> gtsam.BetweenFactorPose3:
     """Radar ego-motion factor: relative pose ``Expmap([omega, v] dt)`` with ``dt^2``-scaled covariance.
 
@@ -340,6 +286,7 @@ class _PoseGraph:
     """Shared bookkeeping: the factors of each new step and dead-reckoning initial guesses."""
 
     name: ClassVar[str]
+    needs_imu: ClassVar[bool] = False
 
     def __init__(self, initial_pose: ArrayLike | None = None, config: FusionConfig | None = None) -> None:
         self.config = config or FusionConfig()
@@ -358,8 +305,6 @@ class _PoseGraph:
             graph.add(pose_prior(X(0), self._pose0, self.config))
             values.insert(X(0), gtsam.Pose3(self._pose0))
         graph.add(radar_between_factor(X(k), X(k + 1), step, self.config))
-        if self.config.nonholonomic_std_mps is not None:
-            graph.add(nonholonomic_factor(X(k), X(k + 1), step.dt_s, self.config))
         if k >= 1:
             graph.add(constant_twist_factor((X(k - 1), X(k), X(k + 1)), (self._dts[-1], step.dt_s), self.config))
         self._guess = self._guess.compose(gtsam.Pose3.Expmap(to_gtsam_twist(step.twist) * step.dt_s))
@@ -442,6 +387,8 @@ class GraphBatch(_PoseGraph):
         If ``initial_pose`` is not a rigid transform.
     """
 
+    modes: ClassVar[tuple[str, ...]] = ("smoothed",)
+
     def __init__(
         self, initial_pose: ArrayLike | None = None, config: FusionConfig | None = None, covariances: bool = True
     ) -> None:
@@ -450,17 +397,24 @@ class GraphBatch(_PoseGraph):
         self.initial = gtsam.Values()
         self.covariances = covariances
 
-    def add(self, step: RadarStep) -> None:
+    def add(self, step: RadarStep) -> PoseEstimate:
         """Append the step's factors; nothing is solved until :meth:`trajectory`.
 
         Parameters
         ----------
         step : RadarStep
             The next interval (body twist [m/s, rad/s] and covariance).
+
+        Returns
+        -------
+        PoseEstimate
+            The initial guess of the new pose (dead reckoning, no covariance): a batch
+            smoother has no online estimate.
         """
         graph, values = self._new_factors(step)
         self.graph.push_back(graph)
         self.initial.insert(values)
+        return PoseEstimate(step.t_end_s, self._guess.matrix(), None, not step.measured)
 
     def optimize(self) -> gtsam.Values:
         """The Levenberg-Marquardt solution from the dead-reckoning initial guess.
@@ -492,12 +446,24 @@ class GraphBatch(_PoseGraph):
         return self._trajectory(result, lambda: gtsam.Marginals(self.graph, result).marginalCovariance)
 
 
+_ISAM2_CONVERGENCE_TOL = 1e-9
+"""iSAM2 has converged when one more relinearising update moves no pose by more than this
+(translation [m] and rotation [rad], the largest component of ``Log(X_old^-1 X_new)``)."""
+_ISAM2_MAX_SWEEPS = 50
+"""Relinearising updates at most when converging (:meth:`GraphIsam2.converge`)."""
+
+
 @register_backend("gtsam-isam2")
 class GraphIsam2(_PoseGraph):
     """Incremental smoothing with iSAM2: one ``update`` per radar step.
 
-    :meth:`latest_pose` is the online estimate after each update; :meth:`trajectory` the
-    smoothed estimate of all poses so far, which matches the batch solution.
+    :meth:`add` returns the online estimate of the newest pose (from the steps so far only);
+    :meth:`trajectory` relinearises until converged and returns the smoothed estimate of
+    every pose, which matches the batch solution (a test says so). With ``lag_s`` set the
+    smoother keeps only the poses of the last ``lag_s`` seconds (GTSAM's
+    ``IncrementalFixedLagSmoother``): constant memory and time per step over any drive;
+    :meth:`trajectory` then returns every pose as last estimated (the older ones as they
+    left the window).
 
     Parameters
     ----------
@@ -506,16 +472,24 @@ class GraphIsam2(_PoseGraph):
     config : FusionConfig, optional
         Priors, noise densities and robust loss.
     covariances : bool
-        Compute per-pose marginal covariances in :meth:`trajectory`.
+        Compute per-pose marginal covariances (online: of the newest pose after each step).
+    lag_s : float, optional
+        Length of the fixed-lag window [s]; None keeps every pose (full iSAM2).
 
     Raises
     ------
     ConfigError
-        If ``initial_pose`` is not a rigid transform.
+        If ``initial_pose`` is not a rigid transform or ``lag_s`` is not positive.
     """
 
+    modes: ClassVar[tuple[str, ...]] = ("online", "smoothed")
+
     def __init__(
-        self, initial_pose: ArrayLike | None = None, config: FusionConfig | None = None, covariances: bool = True
+        self,
+        initial_pose: ArrayLike | None = None,
+        config: FusionConfig | None = None,
+        covariances: bool = True,
+        lag_s: float | None = None,
     ) -> None:
         super().__init__(initial_pose, config)
         params = gtsam.ISAM2Params()
@@ -525,35 +499,99 @@ class GraphIsam2(_PoseGraph):
         # sparse scenes) make the incremental normal equations too ill-conditioned for
         # Cholesky, which GTSAM reports as an indeterminate system.
         params.setFactorization("QR")
-        self.isam = gtsam.ISAM2(params)
-        self.covariances = covariances
+        if lag_s is not None and not (np.isfinite(lag_s) and lag_s > 0):
+            from radar_odom.errors import ConfigError
 
-    def add(self, step: RadarStep) -> None:
-        """Insert the step's factors and update the estimate.
+            raise ConfigError(f"gtsam-isam2: expected lag_s None or > 0 [s], got {lag_s!r}")
+        self.lag_s = lag_s
+        self.isam = gtsam.ISAM2(params) if lag_s is None else gtsam.IncrementalFixedLagSmoother(float(lag_s), params)
+        self.covariances = covariances
+        self._final: dict[int, NDArray[np.float64]] = {}
+        self.sweeps = 0
+        """Relinearising updates the last :meth:`converge` needed."""
+
+    def add(self, step: RadarStep) -> PoseEstimate:
+        """Insert the step's factors, update the estimate and return the newest pose.
 
         Parameters
         ----------
         step : RadarStep
             The next interval (body twist [m/s, rad/s] and covariance).
+
+        Returns
+        -------
+        PoseEstimate
+            The online estimate of the pose at ``step.t_end_s`` (with its marginal covariance
+            when ``covariances`` is set).
         """
         graph, values = self._new_factors(step)
-        self.isam.update(graph, values)
-        self._guess = self.isam.calculateEstimatePose3(X(len(self._dts)))
+        k = len(self._dts)
+        if self.lag_s is None:
+            self.isam.update(graph, values)
+            self._guess = self.isam.calculateEstimatePose3(X(k))
+            cov = to_gtsam_covariance(self.isam.marginalCovariance(X(k))) if self.covariances else None
+        else:
+            stamps = gtsam.FixedLagSmootherKeyTimestampMap()
+            for key in values.keys():
+                stamps.insert((key, self._times[-1] if key == X(k) else self._times[0]))
+            self.isam.update(graph, values, stamps)
+            estimate = self.isam.calculateEstimate()
+            for key in estimate.keys():
+                self._final[key] = estimate.atPose3(key).matrix()
+            self._guess = estimate.atPose3(X(k))
+            cov = to_gtsam_covariance(self.isam.marginalCovariance(X(k))) if self.covariances else None
+        return PoseEstimate(step.t_end_s, self._guess.matrix(), cov, not step.measured)
 
     def latest_pose(self) -> NDArray[np.float64]:
         """(4, 4) current estimate of the newest pose (body to world, translation [m])."""
         return self._guess.matrix()
 
+    def converge(self) -> None:
+        """Relinearise (iSAM2 updates without new factors) until no pose moves by more than
+        :data:`_ISAM2_CONVERGENCE_TOL`; the count is kept in :attr:`sweeps`.
+
+        Raises
+        ------
+        EstimationError
+            If it has not converged after :data:`_ISAM2_MAX_SWEEPS` updates.
+        """
+        n = len(self._times)
+        before = self.isam.calculateEstimate()
+        for sweep in range(1, _ISAM2_MAX_SWEEPS + 1):
+            self.isam.update()
+            after = self.isam.calculateEstimate()
+            moved = max(
+                float(np.max(np.abs(gtsam.Pose3.Logmap(before.atPose3(X(k)).between(after.atPose3(X(k)))))))
+                for k in range(n)
+                if after.exists(X(k))
+            )
+            before = after
+            if moved <= _ISAM2_CONVERGENCE_TOL:
+                self.sweeps = sweep
+                return
+        raise EstimationError(
+            f"{self.name}: not converged after {_ISAM2_MAX_SWEEPS} relinearising updates "
+            f"(the last moved a pose by {moved:.3g})"
+        )
+
     def trajectory(self) -> Trajectory:
-        """The current smoothed estimate of every pose (after two extra relinearising updates).
+        """The smoothed estimate of every pose, after :meth:`converge` (full iSAM2).
 
         Returns
         -------
         Trajectory
             ``n_steps + 1`` poses; covariances (6, 6) in (v, omega) order when
-            ``covariances`` is set, else None.
+            ``covariances`` is set and every pose is still in the smoother, else None.
+
+        Raises
+        ------
+        EstimationError
+            If iSAM2 does not converge.
         """
-        for _ in range(2):
-            self.isam.update()
+        if self.lag_s is not None:
+            n = len(self._times)
+            poses = np.array([self._final[X(k)] for k in range(n)])
+            return Trajectory(np.array(self._times), poses, None, self.name, np.array(self._bridged))
+        self.converge()
         marginals = (lambda: self.isam.marginalCovariance) if self.covariances else None
         return self._trajectory(self.isam.calculateEstimate(), marginals)

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from radar_odom.errors import ConfigError, DataFormatError
-from radar_odom.fusion.base import FusionConfig, RadarStep, as_pose, register_backend
+from radar_odom.fusion.base import FusionConfig, PoseEstimate, RadarStep, as_pose, register_backend
 from radar_odom.fusion.graph import (
     X,
     body_velocity_factor,
@@ -320,6 +320,8 @@ class GraphImu:
 
     name: ClassVar[str]
     """Registered name, ``"gtsam-imu"``."""
+    modes: ClassVar[tuple[str, ...]] = ("smoothed",)
+    needs_imu: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -341,7 +343,7 @@ class GraphImu:
         self._bridged = [False]
         self._guess = gtsam.Pose3(self._pose0)
 
-    def add(self, step: RadarStep) -> None:
+    def add(self, step: RadarStep) -> PoseEstimate:
         """Append the IMU factor of the interval and, for a valid step, the radar factors.
 
         Parameters
@@ -388,6 +390,7 @@ class GraphImu:
         self.initial.insert(Bk(k + 1), gtsam.imuBias.ConstantBias())
         self._times.append(step.t_end_s)
         self._bridged.append(not step.measured)
+        return PoseEstimate(step.t_end_s, self._guess.matrix(), None, not step.measured)
 
     def optimize(self) -> gtsam.Values:
         """Levenberg-Marquardt solution from the radar dead-reckoning guess.
