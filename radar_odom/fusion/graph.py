@@ -287,6 +287,8 @@ class _PoseGraph:
 
     name: ClassVar[str]
     needs_imu: ClassVar[bool] = False
+    windowed: ClassVar[bool] = False
+    """True when the constructor takes ``lag_s`` (a fixed-lag window of bounded memory)."""
 
     def __init__(self, initial_pose: ArrayLike | None = None, config: FusionConfig | None = None) -> None:
         self.config = config or FusionConfig()
@@ -483,6 +485,7 @@ class GraphIsam2(_PoseGraph):
     """
 
     modes: ClassVar[tuple[str, ...]] = ("online", "smoothed")
+    windowed: ClassVar[bool] = True
 
     def __init__(
         self,

@@ -1,0 +1,130 @@
+"""Online odometry: causal by construction, bounded by a fixed lag, equal to the batch path."""
+
+import numpy as np
+import pytest
+
+from radar_odom.egomotion.base import UNOBSERVED_VARIANCE, EgoMotion
+from radar_odom.errors import ConfigError, DataFormatError
+from radar_odom.fusion import FusionConfig, VehicleModel, fuse, fuse_modes
+from radar_odom.fusion.synthetic import DEFAULT_RADAR_STD, SCENARIO_EXTRINSICS, seeded_drive, simulate_estimates
+from radar_odom.fusion.trajectory import pose_errors
+from radar_odom.odometry import RadarOdometry
+
+PERIOD_S = 0.02  # the seeded drive's update period (50 Hz)
+
+
+class _Replay:
+    """An 'estimator' that hands out prepared estimates, one per frame call."""
+
+    def __init__(self, estimates):
+        self.estimates = list(estimates)
+
+    def process_frame(self, frame):  # pragma: no cover - not used with register_estimate
+        return self.estimates.pop(0)
+
+
+@pytest.fixture(scope="module")
+def drive():
+    truth, times, truth_poses, imu = seeded_drive()
+    estimates = simulate_estimates(
+        truth, times, DEFAULT_RADAR_STD, np.random.default_rng(11), extrinsics=SCENARIO_EXTRINSICS, invalid=[40, 41, 120]
+    )
+    return truth_poses, estimates
+
+
+def _online(estimates, backend, truth_poses, **kw):
+    odo = RadarOdometry(_Replay([]), backend, extrinsics=SCENARIO_EXTRINSICS, initial_pose=truth_poses[0], **kw)
+    return np.array([odo.register_estimate(e, PERIOD_S).pose.pose for e in estimates]), odo
+
+
+def _changed(estimate: EgoMotion, delta: float) -> EgoMotion:
+    return EgoMotion(
+        estimate.time_s,
+        estimate.velocity_mps + delta,
+        estimate.angular_velocity_radps - delta / 10,
+        estimate.covariance,
+        estimate.n_detections,
+        True,
+        estimate.method,
+    )
+
+
+@pytest.mark.parametrize("backend", ["dead-reckoning", "ekf", "gtsam-isam2"])
+def test_changing_estimate_k_changes_no_online_pose_before_k(drive, backend):
+    truth_poses, estimates = drive
+    k = 150
+    other = list(estimates)
+    other[k] = _changed(other[k], 0.5)
+    other[k + 3] = EgoMotion.invalid(other[k + 3].time_s, 0, "dropped")
+    a, _ = _online(estimates, backend, truth_poses)
+    b, _ = _online(other, backend, truth_poses)
+    np.testing.assert_array_equal(a[:k], b[:k])
+    assert np.max(np.abs(a[k:, :3, 3] - b[k:, :3, 3])) > 1e-3  # and it does change the poses from k on
+
+
+@pytest.mark.parametrize("backend", ["dead-reckoning", "ekf", "gtsam-isam2"])
+def test_batch_online_mode_is_causal_too(drive, backend):
+    truth_poses, estimates = drive
+    k = 200
+    other = list(estimates)
+    other[k] = _changed(other[k], 0.3)
+    kw = dict(extrinsics=SCENARIO_EXTRINSICS, initial_pose=truth_poses[0], mode="online")
+    a, b = fuse(estimates, backend, **kw), fuse(other, backend, **kw)
+    np.testing.assert_array_equal(a.poses[: k + 1], b.poses[: k + 1])  # pose k + 1 ends estimate k's step
+
+
+def test_fixed_lag_online_matches_full_isam2(drive):
+    truth_poses, estimates = drive
+    lagged, odo = _online(estimates, "gtsam-isam2", truth_poses, lag_s=1.0)
+    full, _ = _online(estimates, "gtsam-isam2", truth_poses, lag_s=None)
+    via_fuse = fuse(estimates, "gtsam-isam2", mode="online", extrinsics=SCENARIO_EXTRINSICS, initial_pose=truth_poses[0])
+    np.testing.assert_allclose(full, via_fuse.poses[1:], atol=1e-9)
+    # Marginalising poses older than the lag changes the newest estimate by far less than
+    # the radar noise integrates to over the drive (centimetres).
+    assert np.max(np.abs(lagged[:, :3, 3] - full[:, :3, 3])) < 1e-3
+    traj = odo.trajectory()
+    assert len(traj) == len(estimates) + 1 and traj.covariances is not None
+    assert traj.bridged[41] and traj.bridged[42] and not traj.bridged[43]
+
+
+def test_smoothed_isam2_matches_batch_with_doppler_only_estimates(drive):
+    truth_poses, estimates = drive
+    doppler = [
+        EgoMotion(
+            e.time_s, e.velocity_mps, np.zeros(3), np.diag([0.05**2] * 3 + [UNOBSERVED_VARIANCE] * 3), 50, True
+        )
+        if e.valid
+        else e
+        for e in estimates
+    ]
+    cfg = FusionConfig(vehicle=VehicleModel())
+    kw = dict(extrinsics=SCENARIO_EXTRINSICS, initial_pose=truth_poses[0], config=cfg)
+    batch = fuse(doppler, "gtsam-batch", **kw)
+    isam = fuse(doppler, "gtsam-isam2", mode="smoothed", **kw)
+    assert np.max(np.linalg.norm(isam.positions - batch.positions, axis=1)) < 0.01
+    assert np.linalg.norm(isam.positions[-1] - batch.positions[-1]) < 0.01
+
+
+def test_online_trajectories_are_no_worse_than_dead_reckoning(drive):
+    truth_poses, estimates = drive
+    kw = dict(extrinsics=SCENARIO_EXTRINSICS, initial_pose=truth_poses[0])
+    dr = fuse(estimates, "dead-reckoning", **kw)
+    dr_rms = np.sqrt(np.mean(pose_errors(dr, truth_poses)[0] ** 2))
+    for backend in ("ekf", "gtsam-isam2", "gtsam-batch"):
+        for mode, traj in fuse_modes(estimates, backend, **kw).items():
+            rms = np.sqrt(np.mean(pose_errors(traj, truth_poses)[0] ** 2))
+            assert rms <= 1.05 * dr_rms, (backend, mode, rms, dr_rms)
+
+
+def test_bad_use_gets_clear_errors(drive):
+    truth_poses, estimates = drive
+    with pytest.raises(ConfigError, match="no online mode"):
+        RadarOdometry(_Replay([]), "gtsam-batch")
+    with pytest.raises(ConfigError, match="expected an estimator"):
+        RadarOdometry(42, "ekf")  # type: ignore[arg-type]
+    odo = RadarOdometry(_Replay([]), "ekf")
+    odo.register_estimate(estimates[5], PERIOD_S)
+    with pytest.raises(DataFormatError, match="must increase"):
+        odo.register_estimate(estimates[4], PERIOD_S)
+    with pytest.raises(DataFormatError, match="expected a Frame"):
+        odo.register_frame(estimates[6])  # type: ignore[arg-type]
