@@ -8,7 +8,12 @@ import pytest
 from gtsam.utils.numerical_derivative import numericalDerivative11, numericalDerivative21, numericalDerivative22
 
 from radar_odom.fusion.base import adjoint, radar_to_body_twist, se3_right_jacobian
-from radar_odom.fusion.ekf import ekf_measurement, ekf_measurement_jacobian, ekf_transition_jacobian
+from radar_odom.fusion.ekf import (
+    ekf_measurement,
+    ekf_measurement_jacobian,
+    ekf_reset_jacobian,
+    ekf_transition_jacobian,
+)
 from radar_odom.fusion.graph import (
     error_body_velocity,
     error_constant_twist,
@@ -109,6 +114,22 @@ def test_ekf_transition_jacobian_matches_numeric():
 def test_ekf_measurement_jacobian_matches_numeric():
     x = np.random.default_rng(RNG_SEED).normal(size=12)
     np.testing.assert_allclose(ekf_measurement_jacobian(x), _central(ekf_measurement, x), atol=1e-9)
+
+
+def test_ekf_reset_jacobian_matches_numeric():
+    """New error after folding delta_hat into the nominal pose, as a function of the old error."""
+    rng = np.random.default_rng(RNG_SEED)
+    delta_hat = rng.normal(size=6) * 0.3  # large enough that J_r differs from I by ~0.15
+    xi = rng.normal(size=6)
+
+    def reset(x):
+        new = se3_log(np.linalg.inv(se3_exp(delta_hat)) @ se3_exp(x[:6]))
+        return np.concatenate([new, x[6:]])
+
+    num = _central(reset, np.concatenate([delta_hat, xi]), eps=1e-5)
+    g = ekf_reset_jacobian(delta_hat)
+    np.testing.assert_allclose(g, num, atol=1e-7)
+    assert np.abs(g - np.eye(12)).max() > 0.05  # the identity (no reset) would fail the check above
 
 
 def test_radar_to_body_twist_matches_finite_differences():
