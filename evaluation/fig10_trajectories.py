@@ -24,7 +24,9 @@ from radar_odom.report import plot_trajectories  # noqa: E402
 
 if __name__ == "__main__":
     p = parser(__doc__)
-    p.add_argument("--fusion", default="dead-reckoning", help="back end whose trajectories are drawn")
+    p.add_argument(
+        "--fusion", default="dead-reckoning", help="back end whose trajectories are drawn (smoothed where it smooths)"
+    )
     p.add_argument("--scenes", default=None, help="comma-separated scene labels (default: all in the run)")
     args = p.parse_args()
     if args.reuse is not None:
@@ -35,10 +37,9 @@ if __name__ == "__main__":
     fig, axes = plt.subplots(1, len(scenes), figsize=(6 * len(scenes), 5.5), squeeze=False)
     for ax, scene in zip(axes[0], scenes):
         tdir = folders[scene] / "trajectories" / scene
-        truth = Trajectory.from_tum(tdir / "ground_truth.tum")
-        trajs = {
-            f.name.split("__")[0]: Trajectory.from_tum(f) for f in sorted(tdir.glob(f"*__{args.fusion}.tum"))
-        }
+        files = sorted(tdir.glob(f"*__{args.fusion}__smoothed.tum")) or sorted(tdir.glob(f"*__{args.fusion}__online.tum"))
+        trajs = {f.name.split("__")[0]: Trajectory.from_tum(f) for f in files}
+        truth = Trajectory.from_tum(tdir / f"{next(iter(trajs))}__ground_truth.tum") if trajs else None
         plot_trajectories(ax, truth, trajs, f"{scene} ({args.fusion})")
         ax.legend(fontsize=8)
     fig.tight_layout()

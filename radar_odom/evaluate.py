@@ -46,8 +46,9 @@ from numpy.typing import NDArray
 from radar_odom.egomotion.base import ESTIMATORS, EgoMotion, make_estimator
 from radar_odom.errors import ConfigError, RadarOdomError
 from radar_odom.executor import Executor, LocalExecutor
+from radar_odom.fusion.base import FusionConfig, VehicleModel
 from radar_odom.fusion.trajectory import Trajectory
-from radar_odom.metrics import evo_ape, evo_rpe, rte, velocity_ape
+from radar_odom.metrics import evo_ape, evo_rpe, pose_nees, rte, velocity_ape
 from radar_odom.scenes.drive import Drive, DriveConfig, ScattererConfig
 
 __all__ = [
@@ -71,7 +72,7 @@ __all__ = [
 
 DEFAULT_METHODS = ("yuan", "modified-doa", "kellner", "ndt")
 """Estimators of the paper's Tables IV and V (the proposed one first)."""
-DEFAULT_FUSION = ("dead-reckoning", "ekf", "gtsam-batch", "gtsam-isam2", "gtsam-imu")
+DEFAULT_FUSION = ("dead-reckoning", "ekf", "ekf-imu", "gtsam-batch", "gtsam-isam2", "gtsam-imu")
 """Every fusion back end."""
 DEFAULT_FRAMES = 400
 """Frames per scene of the default run: RTE over 300 frames has 100 windows (7.4 s of drive)."""
@@ -81,6 +82,7 @@ RESULT_KEYS = (
     "scene",
     "method",
     "fusion",
+    "mode",
     "frames",
     "valid_frames",
     "ape_vx_mps",
@@ -92,6 +94,7 @@ RESULT_KEYS = (
     "ate_m",
     "ate_unaligned_m",
     "rpe_m",
+    "nees_pose_mean",
     "runtime_s",
     "error",
 )
@@ -123,6 +126,10 @@ class EvaluationConfig:
     """Pose pairs of the evo RPE are this many frames apart (1.85 s with Table I)."""
     drive: DriveConfig = field(default_factory=DriveConfig)
     """Virtual radar settings; its ``seed`` and its scatterers' ``seed`` are replaced by ``seed``."""
+    fusion_config: FusionConfig = field(default_factory=lambda: FusionConfig(vehicle=VehicleModel()))
+    """Motion prior, vehicle model and priors of every back end. Every scene here is a car
+    drive with the body at the rear axle, so the default turns the car model on
+    (:class:`~radar_odom.fusion.base.VehicleModel`) with the car's stated dynamics."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scenes", tuple(str(s) for s in self.scenes))
@@ -152,6 +159,10 @@ class EvaluationConfig:
         if not (math.isfinite(self.imu_rate_hz) and self.imu_rate_hz > 0):
             raise ConfigError(
                 f"EvaluationConfig.imu_rate_hz: expected a positive rate, got {self.imu_rate_hz!r}"
+            )
+        if not isinstance(self.fusion_config, FusionConfig):
+            raise ConfigError(
+                f"EvaluationConfig.fusion_config: expected a FusionConfig, got {type(self.fusion_config).__name__}"
             )
         if not isinstance(self.drive, DriveConfig):
             raise ConfigError(
@@ -286,6 +297,8 @@ class FusionJob:
     """Seed of the IMU's noise."""
     rpe_delta_frames: int
     """Pose-pair distance of the evo RPE [frames]."""
+    fusion_config: FusionConfig = field(default_factory=FusionConfig)
+    """Priors, vehicle model and motion prior of the back ends."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -294,6 +307,8 @@ class FusionRun:
 
     fusion: str
     """Back-end name."""
+    mode: str
+    """``online`` (each pose as known right after its step) or ``smoothed``."""
     trajectory: Trajectory | None
     """The car's fused trajectory (None when the back end failed)."""
     truth: Trajectory | None
@@ -315,7 +330,7 @@ class MethodRun:
     truth_twists: NDArray[np.float64]
     """(N, 6) the radar's true twist at each estimate's time, radar axes [m/s, rad/s]."""
     runs: tuple[FusionRun, ...]
-    """One per fusion back end."""
+    """One per fusion back end and mode."""
 
 
 def _clean(x: float | None) -> float | None:
@@ -330,9 +345,10 @@ def _imu(drive: Drive, t0: float, t1: float, rate_hz: float, seed: int, label: s
 
 
 def run_fusion(job: FusionJob) -> MethodRun:
-    """Fuse one method's estimates with every back end and compute the rows (see the module notes)."""
-    from radar_odom.fusion.api import fuse
-    from radar_odom.fusion.base import interval_bounds
+    """Fuse one method's estimates with every back end, in every mode it has, and compute
+    the rows (see the module notes)."""
+    from radar_odom.fusion.api import backend_class, run_backend
+    from radar_odom.fusion.base import interval_bounds, make_steps
 
     drive = _drive(job.scene.scene, job.drive)
     estimates = list(job.estimates)
@@ -343,12 +359,14 @@ def run_fusion(job: FusionJob) -> MethodRun:
     truth = Trajectory(bounds, drive.car.poses(bounds), backend="ground-truth")
     imu = None
     runs = []
-    for backend in job.fusion:
+
+    def base_row(backend: str, mode: str) -> dict[str, Any]:
         row: dict[str, Any] = dict.fromkeys(RESULT_KEYS)
         row.update(
             scene=job.scene.label,
             method=job.method,
             fusion=backend,
+            mode=mode,
             frames=len(estimates),
             valid_frames=v_ape.n_valid,
             ape_vx_mps=_clean(v_ape["vx"]),
@@ -356,43 +374,59 @@ def run_fusion(job: FusionJob) -> MethodRun:
             ape_vz_mps=_clean(v_ape["vz"]),
             ape_wz_radps=_clean(v_ape["wz"]),
         )
+        return row
+
+    try:
+        steps = make_steps(estimates, drive.config.mounting.pose, job.fusion_config)
+    except RadarOdomError as exc:  # no valid estimate at all
+        steps, steps_error = None, f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
+    for backend in job.fusion:
+        modes = backend_class(backend).modes
         t0 = time.perf_counter()
         try:
-            if backend == "gtsam-imu" and imu is None:
+            if steps is None:
+                raise _StepsFailed(steps_error)
+            if backend_class(backend).needs_imu and imu is None:
                 imu = _imu(drive, bounds[0], bounds[-1], job.imu_rate_hz, job.seed, job.scene.label)
-            traj = fuse(
-                estimates,
+            trajs = run_backend(
+                steps,
                 backend,
-                extrinsics=drive.config.mounting.pose,
                 initial_pose=truth.poses[0],
-                imu=imu if backend == "gtsam-imu" else None,
+                imu=imu if backend_class(backend).needs_imu else None,
+                config=job.fusion_config,
             )
-        except (RadarOdomError, RuntimeError, np.linalg.LinAlgError) as exc:
+        except (RadarOdomError, _StepsFailed, RuntimeError, np.linalg.LinAlgError) as exc:
             # One back end failing (no valid estimate; GTSAM's IndeterminateLinearSystem is a
             # RuntimeError) is a result of the run: the row says why, the others go on.
-            reason = " ".join(str(exc).split())[:300]
-            row.update(
-                runtime_s=round(job.estimator_s + time.perf_counter() - t0, 3),
-                error=f"{type(exc).__name__}: {reason}",
-            )
-            runs.append(FusionRun(backend, None, truth, row))
+            reason = str(exc) if isinstance(exc, _StepsFailed) else f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
+            for mode in modes:
+                row = base_row(backend, mode)
+                row.update(runtime_s=round(job.estimator_s + time.perf_counter() - t0, 3), error=reason)
+                runs.append(FusionRun(backend, mode, None, truth, row))
             continue
         fusion_s = time.perf_counter() - t0
-        pos, pos_true = traj.positions, truth.positions
-        try:
-            ate = evo_ape(traj, truth, align=True)
-        except RadarOdomError as exc:  # a straight drive: no SE(3) alignment
-            ate, row["error"] = None, str(exc)
-        row.update(
-            rte100_m=_clean(rte(pos, pos_true, RTE_WINDOWS[0])),
-            rte300_m=_clean(rte(pos, pos_true, RTE_WINDOWS[1])),
-            ate_m=_clean(ate),
-            ate_unaligned_m=_clean(evo_ape(traj, truth, align=False)),
-            rpe_m=_clean(evo_rpe(traj, truth, delta_frames=job.rpe_delta_frames)),
-            runtime_s=round(job.estimator_s + fusion_s, 3),
-        )
-        runs.append(FusionRun(backend, traj, truth, row))
+        for mode, traj in trajs.items():
+            row = base_row(backend, mode)
+            pos, pos_true = traj.positions, truth.positions
+            try:
+                ate = evo_ape(traj, truth, align=True)
+            except RadarOdomError as exc:  # a straight drive: no SE(3) alignment
+                ate, row["error"] = None, str(exc)
+            row.update(
+                rte100_m=_clean(rte(pos, pos_true, RTE_WINDOWS[0])),
+                rte300_m=_clean(rte(pos, pos_true, RTE_WINDOWS[1])),
+                ate_m=_clean(ate),
+                ate_unaligned_m=_clean(evo_ape(traj, truth, align=False)),
+                rpe_m=_clean(evo_rpe(traj, truth, delta_frames=job.rpe_delta_frames)),
+                nees_pose_mean=_clean(pose_nees(traj, truth.poses)) if traj.covariances is not None else None,
+                runtime_s=round(job.estimator_s + fusion_s, 3),
+            )
+            runs.append(FusionRun(backend, mode, traj, truth, row))
     return MethodRun(job.scene.label, job.method, tuple(estimates), truth_twists, tuple(runs))
+
+
+class _StepsFailed(Exception):
+    """The estimates gave no steps (every frame invalid): every back end's row says why."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -563,6 +597,7 @@ def evaluate(
                     config.imu_rate_hz,
                     config.seed,
                     config.rpe_delta_frames,
+                    config.fusion_config,
                 )
             )
     methods = executor.map(run_fusion, fusion_jobs, progress=progress, desc="fusion")

@@ -34,7 +34,7 @@ from radar_odom.egomotion.base import AXES, EgoMotion
 from radar_odom.errors import DataFormatError
 from radar_odom.fusion.trajectory import Trajectory
 
-__all__ = ["ape", "VelocityApe", "velocity_ape", "rte", "PoseRelation", "evo_ape", "evo_rpe"]
+__all__ = ["ape", "VelocityApe", "velocity_ape", "rte", "PoseRelation", "evo_ape", "evo_rpe", "pose_nees"]
 
 PoseRelation = Literal["translation", "rotation"]
 """What an evo metric compares: the translation part [m] or the rotation angle [rad]."""
@@ -281,3 +281,49 @@ def evo_rpe(
     )
     metric.process_data((ref, est))
     return float(metric.get_statistic(metrics.StatisticsType.rmse))
+
+
+def pose_nees(trajectory: Trajectory, truth_poses: ArrayLike) -> float:
+    """Mean normalised estimation error squared of the poses against the truth (6 dof).
+
+    Parameters
+    ----------
+    trajectory : Trajectory
+        N poses with (N, 6, 6) covariances of their right perturbation ``T = T_est exp(delta)``,
+        ``delta`` ordered (translation [m], rotation [rad]).
+    truth_poses : (N, 4, 4) array
+        True body-to-world poses at the same times.
+
+    Returns
+    -------
+    float
+        ``mean_k delta_k^T P_k^-1 delta_k`` with ``delta_k = Log(T_est^-1 T_true)``, over the
+        poses whose covariance is finite and positive definite; a consistent estimator gives 6
+        (a factor of 2 either way is the project's bar). NaN when no pose has a usable one.
+
+    Raises
+    ------
+    DataFormatError
+        If the trajectory has no covariances or the truth does not match its poses.
+    """
+    from radar_odom.motion import se3_log
+
+    truth = np.asarray(truth_poses, dtype=np.float64)
+    if trajectory.covariances is None:
+        raise DataFormatError("pose_nees: expected a trajectory with per-pose covariances, got none")
+    if truth.shape != trajectory.poses.shape:
+        raise DataFormatError(f"pose_nees: expected truth of shape {trajectory.poses.shape}, got {truth.shape}")
+    values = []
+    for est, true, cov in zip(trajectory.poses, truth, trajectory.covariances):
+        if not np.all(np.isfinite(cov)):
+            continue
+        d = np.sqrt(np.diag(cov))
+        if np.any(d <= 0):
+            continue
+        delta = se3_log(np.linalg.inv(est) @ true)
+        corr = cov / np.outer(d, d)  # Jacobi scaling: variances span many decades
+        try:
+            values.append(float((delta / d) @ np.linalg.solve(corr, delta / d)))
+        except np.linalg.LinAlgError:
+            continue
+    return float(np.mean(values)) if values else math.nan

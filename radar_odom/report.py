@@ -5,7 +5,9 @@
 
 * ``results.json``: the rows (:data:`~radar_odom.evaluate.RESULT_KEYS`), one per scene,
   method and fusion back end; ``settings.json``: what ran, on which machine, how long;
-* ``trajectories/<scene>/<method>__<fusion>.tum`` and ``ground_truth.tum`` (TUM format, which
+* ``trajectories/<scene>/<method>__<fusion>__<mode>.tum`` (mode ``online`` or ``smoothed``)
+  with the per-pose covariances beside it in ``.cov`` (:func:`write_covariances`), and
+  ``<method>__ground_truth.tum`` (the truth at that method's pose times; TUM format, which
   ``evo_ape tum`` reads), ``estimates/<scene>__<method>.json`` (every per-frame estimate with
   its truth);
 * ``<scene>_trajectories.png`` (the fused trajectories over the truth, as the paper's
@@ -42,6 +44,7 @@ __all__ = [
     "write_outputs",
     "plot_scene",
     "plot_trajectories",
+    "write_covariances",
 ]
 
 PAPER_TABLES: dict[str, dict[str, dict[str, float]]] = {
@@ -73,6 +76,7 @@ _TABLE_METRICS = (
 _ROW_COLUMNS = (
     ("method", "method", None),
     ("fusion", "fusion", None),
+    ("mode", "mode", None),
     ("valid_frames", "valid", None),
     ("ape_vx_mps", "APE vx m/s", 3),
     ("ape_vy_mps", "APE vy m/s", 3),
@@ -82,6 +86,7 @@ _ROW_COLUMNS = (
     ("rte300_m", "RTE300 m", 3),
     ("ate_m", "ATE m", 3),
     ("rpe_m", "RPE m", 3),
+    ("nees_pose_mean", "NEES pose", 2),
     ("runtime_s", "runtime s", 1),
 )
 
@@ -131,7 +136,11 @@ def format_tables(
     methods = _ordered(r["method"] for r in rows_all)
     blocks = []
     for scene in _ordered(r["scene"] for r in rows_all):
-        rows = {r["method"]: r for r in rows_all if r["scene"] == scene and r["fusion"] == fusion}
+        rows = {
+            r["method"]: r
+            for r in rows_all
+            if r["scene"] == scene and r["fusion"] == fusion and r.get("mode", "online") == _first_mode(rows_all, fusion)
+        }
         ref = PAPER_TABLES.get(PAPER_SCENE_OF.get(scene, ""), None) if paper else None
         frames = next(iter(rows.values()))["frames"]
         title = f"**{scene}**, {frames} frames, RTE from `{fusion}`"
@@ -150,6 +159,12 @@ def format_tables(
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         blocks.append("\n".join(lines))
     return "\n\n".join(blocks) + "\n"
+
+
+def _first_mode(rows: Sequence[Mapping[str, Any]], fusion: str) -> str:
+    """The mode a table shows for a back end: smoothed when it ran, else online."""
+    modes = {r.get("mode", "online") for r in rows if r["fusion"] == fusion}
+    return "smoothed" if "smoothed" in modes else "online"
 
 
 def format_rows(result: EvaluationResult | Sequence[Mapping[str, Any]]) -> str:
@@ -190,6 +205,8 @@ def _settings(result: EvaluationResult) -> dict[str, Any]:
             "rpe_delta_frames": cfg.rpe_delta_frames,
         },
         "scenes": [dataclasses.asdict(s) for s in result.scenes],
+        "fusion_config": _jsonable(dataclasses.asdict(cfg.fusion_config)),
+        "fusion_modes": {b: list(_backend_modes(b)) for b in cfg.fusion},
         "drive": repr(cfg.drive_config),
         "radar_odom_version": radar_odom.__version__,
         "machine": {
@@ -200,6 +217,23 @@ def _settings(result: EvaluationResult) -> dict[str, Any]:
         "wall_s": round(result.wall_s, 1),
         "simulate_s": round(result.simulate_s, 1),
     }
+
+
+def _jsonable(value: Any) -> Any:
+    """Nested dicts/lists/tuples with non-finite floats as the strings "inf", "-inf", "nan"."""
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
+
+
+def _backend_modes(name: str) -> tuple[str, ...]:
+    from radar_odom.fusion.api import backend_class
+
+    return tuple(backend_class(name).modes)
 
 
 def _estimates_json(run: MethodRun) -> list[dict[str, Any]]:
@@ -242,11 +276,16 @@ def write_outputs(
         path = out / "estimates" / f"{_safe(m.scene)}__{_safe(m.method)}.json"
         path.write_text(json.dumps(_estimates_json(m)) + "\n")
         written.append(path)
+        truth_written = False
         for run in m.runs:
             if run.trajectory is not None:
-                written.append(run.trajectory.to_tum(tdir / f"{_safe(m.method)}__{_safe(run.fusion)}.tum"))
-            if run.truth is not None and not (tdir / "ground_truth.tum").exists():
-                written.append(run.truth.to_tum(tdir / "ground_truth.tum"))
+                stem = f"{_safe(m.method)}__{_safe(run.fusion)}__{run.mode}"
+                written.append(run.trajectory.to_tum(tdir / f"{stem}.tum"))
+                if run.trajectory.covariances is not None:
+                    written.append(write_covariances(run.trajectory, tdir / f"{stem}.cov"))
+            if run.truth is not None and not truth_written:  # each method's own estimate times
+                written.append(run.truth.to_tum(tdir / f"{_safe(m.method)}__ground_truth.tum"))
+                truth_written = True
     figs: dict[str, list[Path]] = {}
     if figures:
         for spec in result.scenes:
@@ -256,6 +295,37 @@ def write_outputs(
     path.write_text(_report(result, figs, out))
     written.append(path)
     return written
+
+
+def write_covariances(trajectory: Trajectory, path: str | os.PathLike[str]) -> Path:
+    """Write a trajectory's per-pose covariances beside its TUM file.
+
+    One line per pose: the time [s], then the 36 entries of the (6, 6) covariance of the
+    pose's body-frame right perturbation, row by row, ordered (x, y, z [m], rotation about
+    x, y, z [rad]), so line ``k`` belongs to line ``k`` of the TUM file.
+
+    Parameters
+    ----------
+    trajectory : Trajectory
+        With covariances.
+    path : path
+        Output file (``<name>.cov`` by convention).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ConfigError
+        If the trajectory has no covariances.
+    """
+    if trajectory.covariances is None:
+        raise ConfigError("write_covariances: the trajectory has no covariances")
+    table = np.column_stack([trajectory.times_s, trajectory.covariances.reshape(len(trajectory), 36)])
+    out = Path(path)
+    np.savetxt(out, table, fmt="%.9g", header="t_s then the 6x6 pose covariance row by row (x y z [m], rx ry rz [rad])")
+    return out
 
 
 def _report(result: EvaluationResult, figs: dict[str, list[Path]], out: Path) -> str:
@@ -316,6 +386,12 @@ def plot_trajectories(
     ax.grid(alpha=0.3)
 
 
+def _shown_run(method_run: MethodRun, backend: str) -> Any:
+    """The run a figure shows for a back end: the smoothed one when it ran, else the online one."""
+    mine = [r for r in method_run.runs if r.fusion == backend]
+    return next((r for r in mine if r.mode == "smoothed"), mine[0])
+
+
 def plot_scene(result: EvaluationResult, scene: str, out_dir: str | os.PathLike[str]) -> list[Path]:
     """The three figures of one scene (trajectories, velocity error over time, error distributions).
 
@@ -348,7 +424,7 @@ def plot_scene(result: EvaluationResult, scene: str, out_dir: str | os.PathLike[
     # Fig. 10: trajectories over the truth, one panel per back end.
     fig, axes = figure(1, len(backends), figsize=(4.2 * len(backends), 4.2), squeeze=False)
     for ax, backend in zip(axes[0], backends):
-        chosen = {m.method: next(r for r in m.runs if r.fusion == backend) for m in runs}
+        chosen = {m.method: _shown_run(m, backend) for m in runs}
         truth = next((r.truth for r in chosen.values() if r.truth is not None), None)
         plot_trajectories(ax, truth, {k: r.trajectory for k, r in chosen.items()}, backend)
     axes[0][0].legend(fontsize=8)

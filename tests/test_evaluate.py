@@ -102,10 +102,15 @@ def test_outputs(serial, tmp_path):
     paths = write_outputs(serial, out)
     rows = json.loads((out / "results.json").read_text())
     assert rows_equal(rows, serial.rows)
-    tum = out / "trajectories" / "scene1" / "yuan__gtsam-batch.tum"
+    tum = out / "trajectories" / "scene1" / "yuan__gtsam-batch__smoothed.tum"
     traj = Trajectory.from_tum(tum)
     assert len(traj) == 7
-    truth = Trajectory.from_tum(out / "trajectories" / "scene1" / "ground_truth.tum")
+    cov = np.loadtxt(tum.with_suffix(".cov"))
+    assert cov.shape == (7, 37)
+    np.testing.assert_allclose(cov[:, 0], traj.times_s)
+    c = cov[:, 1:].reshape(7, 6, 6)
+    assert np.allclose(c, np.transpose(c, (0, 2, 1))) and np.all(np.linalg.eigvalsh(c[1:]) > 0)
+    truth = Trajectory.from_tum(out / "trajectories" / "scene1" / "yuan__ground_truth.tum")
     np.testing.assert_allclose(traj.times_s, truth.times_s)
     report = (out / "report.md").read_text()
     for png in ("scene1_trajectories.png", "scene1_velocity_error.png", "scene1_error_distribution.png"):
