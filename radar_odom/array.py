@@ -21,10 +21,15 @@ from numpy.typing import ArrayLike, NDArray
 from radar_odom.errors import ConfigError
 from radar_odom.radar import RadarConfig
 
-__all__ = ["ArrayGeometry"]
+__all__ = ["ArrayGeometry", "DUPLICATE_TOLERANCE_M"]
 
 _APERTURE_TOLERANCE_M = 1e-6
 """Singular values of the centred element positions below this [m] count as no extent."""
+DUPLICATE_TOLERANCE_M = 1e-6
+"""Two virtual elements closer than this [m] (1 um, 500 times below lambda/2 at 300 GHz) that
+also share a time slot are one element listed twice: :class:`ArrayGeometry` refuses them."""
+_DUPLICATE_TOLERANCE_S = 1e-12
+"""Channel time offsets closer than this [s] are the same slot."""
 
 
 def _as_positions(name: str, value: ArrayLike) -> NDArray[np.float64]:
@@ -35,6 +40,25 @@ def _as_positions(name: str, value: ArrayLike) -> NDArray[np.float64]:
         raise ConfigError(f"ArrayGeometry.{name} must be finite")
     arr.setflags(write=False)
     return arr
+
+
+def _require_distinct(positions: NDArray[np.float64], offsets: NDArray[np.float64]) -> None:
+    """Raise ConfigError when two virtual elements coincide in position and time slot."""
+    if positions.shape[0] < 2:
+        return
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(positions).query_pairs(DUPLICATE_TOLERANCE_M, output_type="ndarray")
+    if pairs.size:
+        same_slot = np.abs(offsets[pairs[:, 0]] - offsets[pairs[:, 1]]) <= _DUPLICATE_TOLERANCE_S
+        pairs = pairs[same_slot]
+    if pairs.size:
+        i, j = sorted(int(k) for k in pairs[np.lexsort(pairs.T[::-1])][0])
+        raise ConfigError(
+            f"ArrayGeometry: virtual elements must be distinct (at least {DUPLICATE_TOLERANCE_M * 1e6:g} um apart "
+            f"or in different TDM slots), got {len(pairs)} coinciding pair(s), e.g. elements {i} and {j} "
+            f"both at {np.array2string(positions[i], precision=6, separator=', ')} m"
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,8 +72,11 @@ class ArrayGeometry:
     ------
     ConfigError
         If the positions are not finite (n, 3) arrays of the same shape, the time offsets
-        are not (n_virtual,) finite and non-negative, or ``grid_shape`` does not hold
-        ``n_virtual`` elements.
+        are not (n_virtual,) finite and non-negative, two virtual channels sit at the same
+        position (within :data:`DUPLICATE_TOLERANCE_M`) in the same time slot (a duplicated
+        row of a position table: the estimators would fit the wrong geometry with confidence),
+        or ``grid_shape`` does not hold ``n_virtual`` elements. TDM channels that share a
+        position but not a slot are allowed.
     """
 
     tx_positions_m: NDArray[np.float64]
@@ -80,6 +107,7 @@ class ArrayGeometry:
                 f"got shape {offsets.shape}"
             )
         offsets.setflags(write=False)
+        _require_distinct(tx + rx, offsets)
         if self.grid_shape is not None:
             na, ne = self.grid_shape
             if na * ne != n:

@@ -1,13 +1,16 @@
 """The ``radar-odom`` command.
 
 Subcommands import what they need when they run, so ``radar-odom --help`` is instant.
-Known errors (:class:`~radar_odom.errors.RadarOdomError`) become one line on stderr and
-exit status 2.
+Known errors (:class:`~radar_odom.errors.RadarOdomError`) and failed file operations
+(:class:`OSError`) become one line on stderr and exit status 2; a closed output pipe ends
+the command quietly. Every file a subcommand writes is written to a temporary name and
+renamed into place (:mod:`radar_odom.atomic`), so a failed write keeps the previous file.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -361,7 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
         "U(-15, 15) deg/s), simulate the Table I radar exactly and write a format-v1 frame file.",
     )
     sim.add_argument("--targets", type=_non_negative_int, default=50, help="number of scatterers (default 50)")
-    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--seed", type=_non_negative_int, default=0, help="random seed, a non-negative integer (default 0)")
     sim.add_argument("--snr-db", type=float, default=20.0, help="per-sample SNR in dB (default 20)")
     sim.add_argument(
         "--moving-fraction", type=_fraction, default=0.0, help="share of moving scatterers (default 0)"
@@ -420,18 +423,57 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _ignore_file_size_signal() -> None:
+    """Make a write beyond the file-size limit (``ulimit -f``) fail with an OSError (EFBIG)
+    that the writers report, instead of SIGXFSZ killing the process mid-write."""
+    import signal
+
+    if hasattr(signal, "SIGXFSZ"):
+        try:
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        except (ValueError, OSError):  # not in the main thread, or not allowed
+            pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``radar-odom`` with the given arguments; returns the exit status."""
+    """Run ``radar-odom`` with the given arguments; returns the exit status.
+
+    Known errors (:class:`~radar_odom.errors.RadarOdomError`) and failed reads or writes of
+    the operating system (:class:`OSError`: disk full, file-size limit, permissions) print
+    one line on stderr and return 2. A closed output pipe (``radar-odom ... | head -1``)
+    ends the command quietly with status 1, as Python's documentation recommends.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Callable[[argparse.Namespace], int] = args.handler
     from radar_odom.errors import RadarOdomError
 
+    _ignore_file_size_signal()
     try:
-        return handler(args)
+        status = handler(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return status
+    except BrokenPipeError:
+        # Python docs, "Note on SIGPIPE": point stdout at devnull so the final flush is silent.
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):  # stdout without a file descriptor (captured)
+            pass
+        return 1
     except RadarOdomError as exc:
-        print(f"radar-odom {args.command}: error: {exc}", file=sys.stderr)
+        print(f"radar-odom {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        reason = exc.strerror or str(exc)
+        print(f"radar-odom {args.command}: error: {where}{_one_line(reason)}", file=sys.stderr)
+        return 2
+
+
+def _one_line(message: object) -> str:
+    """A message on one line (newlines of nested errors become '; ')."""
+    return "; ".join(part.strip() for part in str(message).splitlines() if part.strip())
 
 
 if __name__ == "__main__":  # pragma: no cover

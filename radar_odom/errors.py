@@ -7,7 +7,7 @@ line and a non-zero exit.
 
 from __future__ import annotations
 
-__all__ = ["RadarOdomError", "ConfigError", "DataFormatError", "EstimationError"]
+__all__ = ["RadarOdomError", "ConfigError", "DataFormatError", "EstimationError", "OutputError"]
 
 
 class RadarOdomError(Exception):
@@ -24,3 +24,9 @@ class DataFormatError(RadarOdomError, ValueError):
 
 class EstimationError(RadarOdomError):
     """An estimator was asked for something it cannot do with the data it was given."""
+
+
+class OutputError(RadarOdomError, OSError):
+    """A file could not be written (missing folder, disk full, file-size limit, permissions);
+    the message names the file. The file it would have replaced is left as it was
+    (see :mod:`radar_odom.atomic`)."""

@@ -899,21 +899,33 @@ def write_outputs(result: MonteCarloResult, out_dir: str | os.PathLike[str]) -> 
     ``table.md`` (:func:`format_table`) and the PNG figures of :func:`plot_result`.
     ``out_dir`` is created when missing; its parent must exist.
 
+    Every file is written to a temporary name in ``out_dir`` and renamed into place
+    (:mod:`radar_odom.atomic`): a failed write leaves the previous file as it was.
+
     Returns
     -------
     list of Path
         The files written.
+
+    Raises
+    ------
+    ConfigError
+        If ``out_dir`` is a file or its parent does not exist.
+    OutputError
+        If a file cannot be written (disk full, file-size limit, permissions).
     """
+    from radar_odom.atomic import write_text_atomic
+
     path = _output_dir(out_dir)
     written = []
     results = path / "results.json"
-    results.write_text(json.dumps(result.to_json(), indent=2, allow_nan=False) + "\n")
+    write_text_atomic(results, json.dumps(result.to_json(), indent=2, allow_nan=False) + "\n")
     written.append(results)
     trials = path / "trials.json"
-    trials.write_text(json.dumps([_jsonable(r.to_json()) for r in result.rows], allow_nan=False) + "\n")
+    write_text_atomic(trials, json.dumps([_jsonable(r.to_json()) for r in result.rows], allow_nan=False) + "\n")
     written.append(trials)
     table = path / "table.md"
-    table.write_text(format_table(result))
+    write_text_atomic(table, format_table(result))
     written.append(table)
     written.extend(plot_result(result, path))
     return written
@@ -1055,12 +1067,15 @@ def plot_result(result: MonteCarloResult, out_dir: str | os.PathLike[str]) -> li
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    from radar_odom.atomic import atomic_path
+
     out = Path(out_dir)
     written: list[Path] = []
 
     def save(fig: Figure, name: str) -> None:
         FigureCanvasAgg(fig)
-        fig.savefig(out / name, dpi=120)
+        with atomic_path(out / name) as tmp:
+            fig.savefig(tmp, dpi=120, format="png")
         written.append(out / name)
 
     if len(result.definition.points) == 1:

@@ -14,19 +14,30 @@ References
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Literal
 
 from radar_odom.errors import ConfigError
 
-__all__ = ["SPEED_OF_LIGHT_MPS", "RadarConfig"]
+__all__ = ["SPEED_OF_LIGHT_MPS", "MIN_CARRIER_HZ", "MAX_CARRIER_HZ", "RadarConfig"]
 
 SPEED_OF_LIGHT_MPS = 299_792_458.0
 """Speed of light in vacuum [m/s]."""
 
 
+MIN_CARRIER_HZ = 1e9
+"""Lowest plausible carrier [Hz]: FMCW radars operate from L band (1-2 GHz) upwards."""
+MAX_CARRIER_HZ = 300e9
+"""Highest plausible carrier [Hz]: the top of the millimetre-wave band (automotive radars use
+24, 60-64 and 76-81 GHz; imaging radars reach 120-300 GHz). A carrier outside
+[MIN_CARRIER_HZ, MAX_CARRIER_HZ] is taken for a unit mistake (GHz for Hz, THz for GHz)."""
+
+
 def _require_positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+    if isinstance(value, bool) or not (
+        isinstance(value, numbers.Real) and math.isfinite(value) and value > 0
+    ):
         raise ConfigError(f"RadarConfig.{name} must be a positive finite number, got {value!r}")
 
 
@@ -35,8 +46,12 @@ class RadarConfig:
     """Chirp, sampling and frame parameters of an FMCW radar.
 
     The default is the radar of the paper's Table I. Instances are immutable and
-    validated on creation: impossible settings raise :class:`~radar_odom.errors.ConfigError`
-    naming the field.
+    validated on creation: impossible or implausible settings raise
+    :class:`~radar_odom.errors.ConfigError` naming the field. The checks: every rate, time and
+    frequency positive and finite; ``carrier_hz`` within [:data:`MIN_CARRIER_HZ`,
+    :data:`MAX_CARRIER_HZ`] (1-300 GHz); the swept bandwidth below the carrier; a chirp no
+    longer than ``pri_s``; a frame period no shorter than its chirps; ``n_samples`` and
+    ``n_chirps`` positive integers; ``beat_sign`` the integer -1 or +1.
     """
 
     carrier_hz: float = 77e9
@@ -64,17 +79,26 @@ class RadarConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"RadarConfig.{name} must be a positive integer, got {value!r}")
-        if self.beat_sign not in (-1, 1):
-            raise ConfigError(f"RadarConfig.beat_sign must be -1 or +1, got {self.beat_sign!r}")
+        if (
+            isinstance(self.beat_sign, bool)
+            or not isinstance(self.beat_sign, numbers.Integral)
+            or self.beat_sign not in (-1, 1)
+        ):
+            raise ConfigError(f"RadarConfig.beat_sign must be the integer -1 or +1, got {self.beat_sign!r}")
+        if not MIN_CARRIER_HZ <= self.carrier_hz <= MAX_CARRIER_HZ:
+            raise ConfigError(
+                f"RadarConfig.carrier_hz must be between {MIN_CARRIER_HZ / 1e9:g} and {MAX_CARRIER_HZ / 1e9:g} GHz "
+                f"(FMCW radar carriers), got {self.carrier_hz:.6g} Hz"
+            )
         if self.chirp_duration_s > self.pri_s * (1 + 1e-12):
             raise ConfigError(
                 "RadarConfig.n_samples / sample_rate_hz: the chirp lasts "
                 f"{self.chirp_duration_s * 1e6:.3f} us, longer than pri_s = {self.pri_s * 1e6:.3f} us"
             )
-        if self.bandwidth_hz >= 2 * self.carrier_hz:
+        if self.bandwidth_hz >= self.carrier_hz:
             raise ConfigError(
-                f"RadarConfig.slope_hz_per_s: the sweep of {self.bandwidth_hz:.4g} Hz reaches below 0 Hz "
-                f"around carrier_hz = {self.carrier_hz:.4g} Hz"
+                f"RadarConfig.slope_hz_per_s: the sweep of {self.bandwidth_hz:.4g} Hz (slope x n_samples / "
+                f"sample_rate_hz) must be below carrier_hz = {self.carrier_hz:.4g} Hz"
             )
         if self.frame_period_s < self.chirps_duration_s * (1 - 1e-12):
             raise ConfigError(

@@ -50,7 +50,7 @@ def test_aperture_rank_tells_lines_from_planes():
     assert ArrayGeometry.ura(8, 8).aperture_rank == 2
     line = ArrayGeometry.from_virtual([[0.0, 0.002 * k, 0.0] for k in range(8)])
     assert line.aperture_rank == 1
-    assert ArrayGeometry.from_virtual([[0.0, 0.0, 0.0]] * 3).aperture_rank == 0
+    assert ArrayGeometry.from_virtual([[0.0, 0.0, 0.0]]).aperture_rank == 0
 
 
 def test_a_linear_array_is_refused_by_the_3d_estimators():

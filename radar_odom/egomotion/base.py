@@ -17,6 +17,7 @@ __all__ = [
     "AXES",
     "UNOBSERVED_VARIANCE",
     "EgoMotion",
+    "ego_motion_from_json",
     "Estimator",
     "ESTIMATORS",
     "register_estimator",
@@ -46,7 +47,7 @@ class EgoMotion:
     Raises
     ------
     ConfigError
-        If the vectors are not (3,) or the covariance is not (6, 6).
+        If the vectors are not (3,), the covariance is not (6, 6), or ``valid`` is not a bool.
     """
 
     time_s: float
@@ -81,6 +82,8 @@ class EgoMotion:
         object.__setattr__(self, "covariance", cov)
         object.__setattr__(self, "time_s", float(self.time_s))
         object.__setattr__(self, "n_detections", int(self.n_detections))
+        if not isinstance(self.valid, (bool, np.bool_)):
+            raise ConfigError(f"EgoMotion.valid must be a bool (True or False), got {self.valid!r}")
         object.__setattr__(self, "valid", bool(self.valid))
 
     @property
@@ -148,7 +151,7 @@ class EgoMotion:
             return [clean(x) for x in a] if np.ndim(a) else (float(a) if np.isfinite(a) else None)
 
         out: dict[str, Any] = {
-            "time_s": self.time_s,
+            "time_s": clean(np.float64(self.time_s)),
             "method": self.method,
             "velocity_mps": clean(self.velocity_mps),
             "angular_velocity_radps": clean(self.angular_velocity_radps),
@@ -164,6 +167,50 @@ class EgoMotion:
                 "angular_velocity_radps": clean(self.angular_velocity_radps - np.asarray(truth_angular, dtype=float)),
             }
         return out
+
+
+def ego_motion_from_json(data: Mapping[str, Any]) -> EgoMotion:
+    """The :class:`EgoMotion` of one :meth:`EgoMotion.to_json` dict (diagnostics other than the reason are lost).
+
+    Parameters
+    ----------
+    data : mapping
+        As written by :meth:`EgoMotion.to_json` (None stands for a non-finite number: NaN in
+        the vectors, inf in the covariance of an invalid estimate).
+
+    Returns
+    -------
+    EgoMotion
+
+    Raises
+    ------
+    DataFormatError
+        If a key is missing or a value has the wrong shape or type.
+    """
+    try:
+        def arr(key: str, fill: float) -> NDArray[np.float64]:
+            return np.array(
+                [[fill if x is None else x for x in row] for row in data[key]]
+                if key == "covariance"
+                else [fill if x is None else x for x in data[key]],
+                dtype=np.float64,
+            )
+
+        valid = data["valid"]
+        if not isinstance(valid, bool):
+            raise TypeError(f"valid must be true or false, got {valid!r}")
+        return EgoMotion(
+            float(data["time_s"]),
+            arr("velocity_mps", np.nan),
+            arr("angular_velocity_radps", np.nan),
+            arr("covariance", np.inf),
+            int(data["n_detections"]),
+            valid,
+            str(data.get("method", "")),
+            {"reason": data["reason"]} if "reason" in data else {},
+        )
+    except (KeyError, TypeError, ValueError, ConfigError) as exc:
+        raise DataFormatError(f"ego-motion JSON: expected the keys of EgoMotion.to_json, got an error: {exc}") from None
 
 
 @runtime_checkable

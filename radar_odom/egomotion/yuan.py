@@ -426,8 +426,9 @@ def measure_cells(
     Raises
     ------
     CellExtractionError
-        Fewer than 3 live channels, non-finite samples, or fewer than ``min_detections``
-        detections or cells with valid angles.
+        Non-finite samples anywhere in the cube (not only in the groups used), an all-zero
+        cube, fewer than 3 live channels, or fewer than ``min_detections`` detections or cells
+        with valid angles.
     ConfigError
         Groups that do not fit in the frame, an empty ``starts``, or a ``config`` that is not
         a :class:`CellConfig`.
@@ -464,8 +465,10 @@ def _measure_cells(
             "3-D directions need a virtual array that spans a plane (two angles); got elements "
             f"spanning {frame.array.aperture_rank} dimension(s): a linear array measures one direction cosine"
         )
-    # 0. Dead channels are left out.
-    cube, array = _drop_dead_channels(frame.cube, frame.array)
+    # 0. Every sample must be finite (not only those of the groups in use); a cube far from
+    # unit scale is rescaled by a power of two (exact) so that its spectra neither overflow
+    # nor underflow in float32. Dead channels are left out.
+    cube, array = _drop_dead_channels(_conditioned_samples(frame.cube), frame.array)
     if array is None:
         raise CellExtractionError("fewer than 3 live channels", 0)
     if array.aperture_rank < 2:
@@ -910,6 +913,38 @@ def _drop_dead_channels(
         return cube, None
     sub = ArrayGeometry(array.tx_positions_m[live], array.rx_positions_m[live], array.channel_time_offsets_s[live])
     return cube[live], sub
+
+
+_SAFE_PEAK_RANGE = (2.0**-30, 2.0**30)
+"""A cube whose largest |Re|, |Im| lies in this range is used as it is; outside, it is scaled
+by a power of two to a peak in [0.5, 1). Range-Doppler gains (up to n_samples * n_chirps) and
+powers then stay far inside float32 (1e-38 to 3e38)."""
+
+
+def _conditioned_samples(cube: NDArray[np.complexfloating]) -> NDArray[np.complexfloating]:
+    """The cube, checked finite and, when far from unit scale, scaled by a power of two.
+
+    Every estimator is invariant to the cube's scale; a power-of-two factor changes no
+    mantissa, so the estimate is that of the unscaled cube.
+
+    Raises
+    ------
+    CellExtractionError
+        If any sample is NaN or infinite (the frame is invalid), or all samples are zero.
+    """
+    data = np.asarray(cube)
+    peak = max(float(np.max(np.abs(data.real))), float(np.max(np.abs(data.imag)))) if data.size else 0.0
+    if not np.isfinite(peak):
+        bad = int(np.count_nonzero(~np.isfinite(data)))
+        raise CellExtractionError(
+            f"non-finite samples: {bad} of {data.size} samples are NaN or infinite (all samples must be finite)", 0
+        )
+    if peak == 0.0:
+        raise CellExtractionError("all samples are zero: no signal", 0)
+    if _SAFE_PEAK_RANGE[0] <= peak <= _SAFE_PEAK_RANGE[1]:
+        return data
+    _, exponent = np.frexp(peak)
+    return data * data.real.dtype.type(np.ldexp(1.0, -int(exponent)))
 
 
 def _rescale_directions(

@@ -91,27 +91,38 @@ class Trajectory:
         Parameters
         ----------
         path : str or Path
-            File to write (overwritten); a ``#`` header line names the columns.
+            File to write (replaced atomically: written under a temporary name in its folder
+            and renamed into place, so a failed write keeps an existing file); a ``#`` header
+            line names the columns.
 
         Returns
         -------
         Path
             The path written. Covariances and ``bridged`` are not stored.
+
+        Raises
+        ------
+        OutputError
+            If the file cannot be written (missing folder, disk full, file-size limit).
         """
+        from radar_odom.atomic import atomic_path
+
         path = Path(path)
         quat = Rotation.from_matrix(self.rotations).as_quat()  # (x, y, z, w), scalar last as TUM
         table = np.column_stack([self.times_s, self.positions, quat])
-        np.savetxt(path, table, fmt="%.9f", header="t x y z qx qy qz qw")
+        with atomic_path(path) as tmp:
+            np.savetxt(tmp, table, fmt="%.9f", header="t x y z qx qy qz qw")
         return path
 
     @classmethod
     def from_tum(cls, path: str | Path, backend: str = "") -> "Trajectory":
-        """Read a TUM-format file (lines starting with ``#`` are comments).
+        """Read a TUM-format file (lines starting with ``#`` and blank lines are skipped).
 
         Parameters
         ----------
         path : str or Path
-            TUM file: time [s], position [m], quaternion (qx, qy, qz, qw) per line.
+            TUM file: time [s], position [m], quaternion (qx, qy, qz, qw) per line,
+            separated by white space.
         backend : str
             Stored as :attr:`backend`.
 
@@ -123,22 +134,58 @@ class Trajectory:
         Raises
         ------
         DataFormatError
-            If the file is not numeric, does not have 8 columns, holds non-unit quaternions
-            (tolerance 1e-3) or times that do not increase.
+            If the file is missing, a folder or unreadable, holds no pose, or a line does
+            not have 8 columns, holds a value that is not a finite number (NaN, inf), a
+            non-unit quaternion (tolerance 1e-3) or a time that does not increase. The
+            message names the file, the line and the column.
         """
         path = Path(path)
+        if path.is_dir():
+            raise DataFormatError(f"{path}: is a folder, expected a TUM trajectory file")
         try:
-            table = np.loadtxt(path, comments="#", ndmin=2)
-        except ValueError as exc:
-            raise DataFormatError(f"{path}: not a TUM trajectory ({exc})") from exc
-        if table.shape[1] != _TUM_COLUMNS or table.shape[0] < 1:
-            raise DataFormatError(
-                f"{path}: expected {_TUM_COLUMNS} columns 't x y z qx qy qz qw', got shape {table.shape}"
-            )
+            text = path.read_text(encoding="utf-8", errors="replace")
+        except FileNotFoundError:
+            raise DataFormatError(f"{path}: no such TUM trajectory file") from None
+        except OSError as exc:
+            raise DataFormatError(f"{path}: cannot read ({exc.strerror or exc})") from None
+        names = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
+        rows: list[list[float]] = []
+        line_numbers: list[int] = []
+        for number, line in enumerate(text.splitlines(), start=1):
+            fields = line.split()
+            if not fields or fields[0].startswith("#"):
+                continue
+            if len(fields) != _TUM_COLUMNS:
+                raise DataFormatError(
+                    f"{path}, line {number}: expected {_TUM_COLUMNS} columns 't x y z qx qy qz qw', got {len(fields)}"
+                )
+            values = []
+            for name, field_text in zip(names, fields):
+                try:
+                    value = float(field_text)
+                except ValueError:
+                    raise DataFormatError(
+                        f"{path}, line {number}: column '{name}' must be a number, got {field_text[:40]!r}"
+                    ) from None
+                if not np.isfinite(value):
+                    raise DataFormatError(f"{path}, line {number}: column '{name}' must be finite, got {field_text!r}")
+                values.append(value)
+            norm = float(np.linalg.norm(values[4:]))
+            if abs(norm - 1) > 1e-3:
+                raise DataFormatError(
+                    f"{path}, line {number}: expected a unit quaternion (qx qy qz qw), got norm {norm:.4g}"
+                )
+            if rows and values[0] <= rows[-1][0]:
+                raise DataFormatError(
+                    f"{path}, line {number}: times must increase, got t = {values[0]!r} after "
+                    f"t = {rows[-1][0]!r} on line {line_numbers[-1]}"
+                )
+            rows.append(values)
+            line_numbers.append(number)
+        if not rows:
+            raise DataFormatError(f"{path}: expected at least one pose line 't x y z qx qy qz qw', got none")
+        table = np.array(rows, dtype=np.float64)
         quat = table[:, 4:]
-        norms = np.linalg.norm(quat, axis=1)
-        if np.any(np.abs(norms - 1) > 1e-3):
-            raise DataFormatError(f"{path}: expected unit quaternions, got norms up to {norms.max():.4g}")
         poses = np.tile(np.eye(4), (table.shape[0], 1, 1))
         poses[:, :3, :3] = Rotation.from_quat(quat).as_matrix()
         poses[:, :3, 3] = table[:, 1:4]

@@ -49,8 +49,9 @@ Decisions
 
 from __future__ import annotations
 
+import logging
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -86,6 +87,8 @@ __all__ = [
 
 MovingPolicy = Literal["moving", "drop"]
 """What becomes of detections of moving objects: moving scatterers, or nothing."""
+
+_LOG = logging.getLogger(__name__)
 
 _ROW_CHUNK = 1 << 18
 """Detections transformed and thinned together when the map is built (bounds its memory)."""
@@ -292,6 +295,12 @@ class SceneScatterers:
     """(k,) complex amplitudes."""
     n_static_detections: int
     """Static detections before thinning."""
+    dropped_non_finite: Mapping[str, int] = field(default_factory=dict)
+    """Detections left out because a field they need is NaN or infinite: file field name
+    (``rcs``, ``vr_compensated``, ``x_cc``, ``y_cc``) -> number of detections with a
+    non-finite value in it (a detection bad in two fields counts in both). Empty when none."""
+    n_dropped_non_finite: int = 0
+    """Detections left out for non-finite fields, each counted once."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -360,14 +369,33 @@ def build_scatterers(
     ------
     DataFormatError
         If ``radar_data.h5`` has become unreadable or a detection's sensor has no mounting.
+
+    Notes
+    -----
+    Detections with a NaN or infinite rcs, vr_compensated, x_cc or y_cc are left out; their
+    number per field is in ``dropped_non_finite`` and logged as a warning (logger
+    ``radar_odom.scenes.drive``).
     """
     config = config or ScattererConfig()
     fields = ["timestamp", "sensor_id", "rcs", "vr_compensated", "x_cc", "y_cc", "label_id"]
     static_parts: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]] = []
     moving_parts: list[tuple[NDArray[np.float64], ...]] = []
     n_static = 0
+    dropped = dict.fromkeys(_FLOAT_FIELDS, 0)
+    n_dropped = 0
     for r0 in range(0, sequence.n_detections, _ROW_CHUNK):
         det = sequence.read_detections(fields, r0, min(r0 + _ROW_CHUNK, sequence.n_detections))
+        bad = np.zeros(len(det), dtype=bool)
+        for name, column in _FLOAT_FIELDS.items():
+            col_bad = ~np.isfinite(getattr(det, column))
+            dropped[name] += int(np.count_nonzero(col_bad))
+            bad |= col_bad
+        if np.any(bad):
+            n_dropped += int(np.count_nonzero(bad))
+            keep = np.flatnonzero(~bad)
+            det = det.subset(keep)
+        else:
+            keep = None
         times = sequence.detection_times_s(det)
         x, y, yaw = car.planar(times)
         c, s = np.cos(yaw), np.sin(yaw)
@@ -380,7 +408,7 @@ def build_scatterers(
             rcs = np.clip(rcs, *config.rcs_clip_dbsm)
         static = det.label_id == STATIC_LABEL
         n_static += int(np.count_nonzero(static))
-        rows = np.flatnonzero(static) + r0
+        rows = (np.flatnonzero(static) if keep is None else keep[static]) + r0
         static_parts.append(_thin(world[static], rcs[static], rows, config.voxel_m))
         if config.moving == "moving" and not np.all(static):
             moving = ~static
@@ -414,6 +442,15 @@ def build_scatterers(
     else:
         m_pos, m_t, m_vel, m_rcs = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0)
     rng = np.random.default_rng(config.seed)
+    report = {name: count for name, count in dropped.items() if count}
+    if n_dropped:
+        _LOG.warning(
+            "%s: left out %d of %d detections with non-finite fields (%s)",
+            sequence.h5_path,
+            n_dropped,
+            sequence.n_detections,
+            ", ".join(f"{name}: {count}" for name, count in report.items()),
+        )
     return SceneScatterers(
         pos,
         rcs,
@@ -424,7 +461,13 @@ def build_scatterers(
         m_rcs,
         amplitude_from_rcs(m_rcs, rng),
         n_static,
+        report,
+        n_dropped,
     )
+
+
+_FLOAT_FIELDS = {"rcs": "rcs_dbsm", "vr_compensated": "vr_compensated_mps", "x_cc": "x_cc_m", "y_cc": "y_cc_m"}
+"""File fields of radar_data that :func:`build_scatterers` uses as numbers -> Detections attribute."""
 
 
 def _thin(

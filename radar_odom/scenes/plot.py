@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from radar_odom.atomic import atomic_path
 from radar_odom.errors import DataFormatError
 from radar_odom.scenes.drive import DriveConfig, build_scatterers
 from radar_odom.scenes.radarscenes import RadarScenesSequence
@@ -48,6 +49,9 @@ def plot_birdseye(
     ------
     DataFormatError
         If the folder of ``out`` does not exist (or the sequence's files are malformed).
+    OutputError
+        If the file cannot be written (written to a temporary name and renamed into place,
+        so an existing file is kept).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -113,5 +117,6 @@ def plot_birdseye(
     )
     ax.legend(loc="best", fontsize=8, markerscale=4)
     fig.tight_layout()
-    fig.savefig(out, dpi=dpi)
+    with atomic_path(out) as tmp:  # a failed write keeps an existing file
+        fig.savefig(tmp, dpi=dpi, format=out.suffix.lstrip(".").lower() or "png")
     return out
