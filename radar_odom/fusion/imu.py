@@ -1,54 +1,99 @@
-"""Simulated IMU and radar-inertial odometry with GTSAM's combined IMU preintegration.
+"""Simulated IMU (with the calibration errors of a real one) and radar-inertial odometry with
+GTSAM's combined IMU preintegration.
 
 The IMU sits in the vehicle body frame. Its sample ``i`` holds over ``[t_i, t_{i+1})``:
 gyroscope ``omega_i`` and accelerometer specific force ``f_i = R_i^T (a_i - g)`` with
-``g = (0, 0, -g0)`` in the world frame, plus bias random walk and white noise.
+``g = (0, 0, -g0)`` in the world frame, distorted by the sensor's errors (:class:`ImuErrors`:
+initial biases, scale factors, axis misalignment, a time offset to the radar's clock) and
+corrupted by bias random walk and white noise (:class:`ImuNoise`).
 
 Graph (``gtsam-imu``)
 ---------------------
-Per boundary ``k``: pose ``X_k``, world velocity ``V_k``, bias ``B_k``. Priors on ``X_0``,
-``V_0`` (from the first twist) and ``B_0``; a ``CombinedImuFactor`` per interval from the
-preintegrated samples; per valid radar step the radar between factor of
-:mod:`radar_odom.fusion.graph` and body-velocity CustomFactors on ``(X_k, V_k)`` and
-``(X_{k+1}, V_{k+1})`` (the interval's twist is taken at both ends, each with twice the
-covariance). The radar velocity feeds the between factor too, so the velocity factors'
-covariance is doubled again to keep the double use from overclaiming. An interval without a valid estimate is bridged by the IMU
-factor alone.
+Per boundary ``k``: pose ``X_k``, world velocity ``V_k``, bias ``B_k``.
+
+* Priors on ``X_0`` (the initial pose), ``V_0`` (wide: the radar's first estimate is counted
+  by its own factor, not here) and ``B_0`` (zero mean, the stated bias prior).
+* A ``CombinedImuFactor`` per interval from the preintegrated samples (the bias random walk
+  inside it).
+* ONE radar factor per measured step on ``(X_k, V_k, X_{k+1}, V_{k+1})``
+  (:func:`error_radar_twist`): it predicts the radar-frame twist from the states,
+  ``v_r = R_br^T (v_b + w_b x p_br)``, ``w_r = R_br^T w_b``, with ``v_b`` the mean of the body
+  velocities ``R_k^T V_k`` and ``R_{k+1}^T V_{k+1}`` and ``w_b = Log(R_k^T R_{k+1}) / dt`` the
+  states' rotation rate (tied to the gyro by the IMU factor, so the lever arm comes from the
+  IMU, not from the radar's own rotation), against ``step.radar_twist`` with
+  ``step.radar_covariance``; the components an estimator does not observe (variance
+  >= 1e4) are marginalised out (dropped).
+* With ``FusionConfig.vehicle`` a vehicle factor per boundary (:func:`error_vehicle_velocity`):
+  body lateral and vertical velocity zero within the model's standard deviations. It is
+  counted here once; ``step.twist`` (which has it fused in already) is not used.
+
+A bridged interval is carried by the IMU factor (and the vehicle factor) alone.
+
+Calibration errors that the factor graph does not estimate (scale factors, misalignment, a
+time offset) are folded into the noise model: :meth:`ImuNoise.covering` widens the bias
+prior and the bias random walk by what those errors do to the measurements on a platform
+with the stated :class:`~radar_odom.fusion.base.VehicleDynamics` (see its Notes).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import ClassVar
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from functools import partial
+from typing import Any, ClassVar
 
 import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from radar_odom.errors import ConfigError, DataFormatError
-from radar_odom.fusion.base import FusionConfig, PoseEstimate, RadarStep, as_pose, register_backend
-from radar_odom.fusion.graph import (
-    X,
-    body_velocity_factor,
-    optimize_or_raise,
-    pose_prior,
-    radar_between_factor,
-    to_gtsam_covariance,
-    to_gtsam_twist,
+from radar_odom.errors import ConfigError, DataFormatError, EstimationError
+from radar_odom.fusion.base import (
+    FusionConfig,
+    PoseEstimate,
+    RadarStep,
+    VehicleDynamics,
+    as_pose,
+    register_backend,
 )
+from radar_odom.fusion.graph import X, _noise, optimize_or_raise, pose_prior, to_gtsam_covariance
 from radar_odom.fusion.trajectory import Trajectory
-from radar_odom.motion import PiecewiseTwistTrajectory, so3_log
+from radar_odom.motion import PiecewiseTwistTrajectory, hat, so3_log
 
-__all__ = ["ImuNoise", "ImuMeasurements", "simulate_imu", "preintegrate", "GraphImu"]
+__all__ = [
+    "ImuNoise",
+    "ImuErrors",
+    "SimulatedImuErrors",
+    "ImuMeasurements",
+    "simulate_imu",
+    "preintegration_params",
+    "preintegrate",
+    "error_radar_twist",
+    "radar_twist_factor",
+    "error_vehicle_velocity",
+    "vehicle_velocity_factor",
+    "GraphImu",
+]
 
 STANDARD_GRAVITY_MPS2 = 9.81
 """Magnitude of gravity [m/s^2]; the world z axis points up."""
+UNOBSERVED_VARIANCE = 1e4
+"""A radar twist component with at least this variance [SI^2] is not observed (Doppler-only
+estimators report 1e6 on the rotation) and is left out of the radar factor."""
 _INTEGRATION_VARIANCE = 1e-10
 """Integration uncertainty of the preintegration [m^2]."""
-_VELOCITY_PRIOR_STD_MPS = 0.5
-"""Extra standard deviation on the initial velocity prior [m/s]."""
-_DOUBLE_USE_INFLATION = 2.0
-"""Covariance factor of the body-velocity factor (the radar velocity also enters the between factor)."""
+_VELOCITY_PRIOR_STD_MPS = 30.0
+"""Standard deviation of the prior on the first world velocity [m/s]: wide (any road speed),
+so that the first radar estimate is counted by its own factor only."""
+_RADAR_VARIANCE_FLOOR = 1e-12
+"""Variance added to every observed radar twist component [SI^2] (noiseless inputs stay invertible)."""
+_ISAM2_RELINEARIZE_THRESHOLD = 0.1
+"""iSAM2 relinearises a variable whose update exceeds this (any component, SI units): the
+problem is nearly linear, 0.1 gives the online poses of 1e-3 to 4 digits on the seeded
+drive at a fifth of the time per step; the smoothed solution is relinearised by LM anyway."""
+_ISAM2_RELINEARIZE_SKIP = 1
+"""iSAM2 checks for relinearisation every this many updates."""
+_LM_MAX_ITERATIONS = 100
+_LM_RELATIVE_TOL = 1e-12
 
 
 def V(k: int) -> int:
@@ -83,14 +128,24 @@ def Bk(k: int) -> int:
     return int(gtsam.symbol("b", k))
 
 
+def _require_non_negative(owner: str, name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{owner}.{name}: expected a finite number >= 0, got {value!r}")
+
+
 @dataclass(frozen=True)
 class ImuNoise:
-    """Continuous-time IMU noise model (as in Kalibr / GTSAM).
+    """IMU noise model (continuous time, as in Kalibr / GTSAM) and the calibration errors stated for it.
+
+    The first six fields are the stochastic model of the preintegration; the last three are
+    the datasheet's calibration uncertainties that the graph does not estimate (0: a perfectly
+    calibrated sensor). :meth:`covering` folds them into the stochastic model.
 
     Raises
     ------
     ConfigError
-        If a field is not a finite positive number.
+        If one of the first six fields is not a finite positive number or one of the last
+        three is negative or not finite.
     """
 
     accel_noise_density: float = 2e-3
@@ -102,14 +157,203 @@ class ImuNoise:
     gyro_bias_random_walk: float = 1e-5
     """Gyroscope bias random walk [rad/s^2/sqrt(Hz)]."""
     accel_bias_prior_std: float = 0.05
-    """Standard deviation of the initial accelerometer bias [m/s^2]."""
+    """Standard deviation of the initial accelerometer bias [m/s^2] (about 5 mg)."""
     gyro_bias_prior_std: float = 1e-3
-    """Standard deviation of the initial gyroscope bias [rad/s]."""
+    """Standard deviation of the initial gyroscope bias [rad/s] (about 0.06 deg/s)."""
+    scale_factor_std: float = 0.0
+    """Standard deviation of each axis's scale-factor error [-] (both sensors; 1e-3 = 0.1 %)."""
+    misalignment_std_rad: float = 0.0
+    """Standard deviation of each axis's misalignment towards each other axis [rad] (both sensors)."""
+    time_offset_std_s: float = 0.0
+    """Standard deviation (or bound) of the IMU's time offset to the radar's clock [s]."""
 
     def __post_init__(self) -> None:
-        for name, value in self.__dict__.items():
-            if not (np.isfinite(value) and value > 0):
+        names = [f.name for f in fields(self)]
+        for name in names[:6]:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"ImuNoise.{name}: expected a finite positive number, got {value!r}")
+        for name in names[6:]:
+            _require_non_negative("ImuNoise", name, getattr(self, name))
+
+    @property
+    def bias_prior_std(self) -> NDArray[np.float64]:
+        """(6,) standard deviations of the initial (accelerometer [m/s^2], gyroscope [rad/s]) bias."""
+        return np.array([self.accel_bias_prior_std] * 3 + [self.gyro_bias_prior_std] * 3)
+
+    def covering(self, dynamics: VehicleDynamics, gravity_mps2: float = STANDARD_GRAVITY_MPS2) -> "ImuNoise":
+        """A model without calibration errors whose bias prior and random walk cover them.
+
+        Parameters
+        ----------
+        dynamics : VehicleDynamics
+            What the platform does (linear and angular acceleration stds, correlation time).
+        gravity_mps2 : float
+            Magnitude of gravity [m/s^2] (the accelerometer's scale and misalignment act on it).
+
+        Returns
+        -------
+        ImuNoise
+            ``self`` when no calibration error is stated; otherwise a model with the
+            calibration fields zero and the widened bias prior and random walk below.
+
+        Notes
+        -----
+        A sensor with scale factors ``s`` and misalignment ``A`` (off-diagonal) measures
+        ``(I + diag(s)) (I + A) x ~ x + (diag(s) + A) x``; per axis the error has the variance
+        ``c^2 |x|^2 / 3`` of ``c^2 = s^2 + 2 m^2`` (one scale and two misalignment terms per
+        axis). The graph sees it as part of the bias:
+
+        * its constant part (gravity on the accelerometer) widens the bias prior by ``c g``
+          (the gyroscope's constant part, ``c`` times the Earth rate, is ignored);
+        * its varying part changes as the platform's motion does. The dynamics model the
+          twist as a random walk of density ``q = 2 sigma^2 tau`` (:attr:`VehicleDynamics.twist_psd`),
+          so ``c x`` is one of density ``c^2 q``, added to the bias random walk.
+
+        A time offset ``delta`` adds ``delta x'``: zero mean with the standard deviation
+        ``delta sigma`` of the acceleration, and bounded (its integral is ``delta`` times the
+        change of ``x``), so it widens the bias prior by ``delta sigma`` rather than the walk.
+        """
+        c2 = self.scale_factor_std**2 + 2 * self.misalignment_std_rad**2
+        delta = self.time_offset_std_s
+        if c2 == 0 and delta == 0:
+            return self
+        q_lin, q_ang = dynamics.twist_psd[0], dynamics.twist_psd[3]
+        accel_prior2 = self.accel_bias_prior_std**2 + c2 * gravity_mps2**2 + (delta * dynamics.accel_std_mps2) ** 2
+        gyro_prior2 = self.gyro_bias_prior_std**2 + (delta * dynamics.angular_accel_std_radps2) ** 2
+        return replace(
+            self,
+            accel_bias_random_walk=math.sqrt(self.accel_bias_random_walk**2 + c2 * q_lin),
+            gyro_bias_random_walk=math.sqrt(self.gyro_bias_random_walk**2 + c2 * q_ang),
+            accel_bias_prior_std=math.sqrt(accel_prior2),
+            gyro_bias_prior_std=math.sqrt(gyro_prior2),
+            scale_factor_std=0.0,
+            misalignment_std_rad=0.0,
+            time_offset_std_s=0.0,
+        )
+
+
+@dataclass(frozen=True)
+class ImuErrors:
+    """Calibration errors of a simulated IMU, drawn from the seeded generator of :func:`simulate_imu`.
+
+    Defaults are those of an automotive MEMS IMU after factory calibration; set a field to
+    0 (or ``initial_bias`` to False) to switch that error off. Every random draw is made
+    whether or not its error is on, so switching one off leaves the others' realisations
+    (and the white noise) unchanged.
+
+    Raises
+    ------
+    ConfigError
+        If a standard deviation is negative or not finite, or ``time_offset_s`` is not finite.
+    """
+
+    initial_bias: bool = True
+    """Draw the initial accelerometer and gyroscope biases from the noise model's bias prior
+    (``ImuNoise.accel_bias_prior_std``, ``gyro_bias_prior_std``: 0.05 m/s^2 and 1e-3 rad/s
+    by default), so that the zero-mean prior of the back end is honest."""
+    scale_factor_std: float = 1e-3
+    """Standard deviation of each axis's scale-factor error of both sensors [-] (0.1 %)."""
+    misalignment_std_rad: float = 1e-3
+    """Standard deviation of each axis's tilt towards each of the two others [rad] (both
+    sensors; non-orthogonal axes, 0.06 deg)."""
+    time_offset_s: float = 5e-3
+    """The IMU's time stamps are late by this much against the radar's clock [s]: the sample
+    stamped ``t`` measures the motion at ``t - time_offset_s`` (a fixed, unestimated offset
+    of a few milliseconds between two sensors' clocks)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.initial_bias, bool):
+            raise ConfigError(f"ImuErrors.initial_bias: expected a bool, got {self.initial_bias!r}")
+        _require_non_negative("ImuErrors", "scale_factor_std", self.scale_factor_std)
+        _require_non_negative("ImuErrors", "misalignment_std_rad", self.misalignment_std_rad)
+        if isinstance(self.time_offset_s, bool) or not isinstance(self.time_offset_s, (int, float)) or not math.isfinite(self.time_offset_s):
+            raise ConfigError(f"ImuErrors.time_offset_s: expected a finite number [s], got {self.time_offset_s!r}")
+
+    @classmethod
+    def none(cls) -> "ImuErrors":
+        """No calibration error (biases still start at zero)."""
+        return cls(False, 0.0, 0.0, 0.0)
+
+    def stated(self, noise: ImuNoise) -> ImuNoise:
+        """``noise`` with these errors' magnitudes as its stated calibration uncertainties.
+
+        Parameters
+        ----------
+        noise : ImuNoise
+            The sensor's stochastic model.
+
+        Returns
+        -------
+        ImuNoise
+            With ``scale_factor_std``, ``misalignment_std_rad`` and ``time_offset_std_s`` at
+            least as large as those of this error model.
+        """
+        return replace(
+            noise,
+            scale_factor_std=max(noise.scale_factor_std, self.scale_factor_std),
+            misalignment_std_rad=max(noise.misalignment_std_rad, self.misalignment_std_rad),
+            time_offset_std_s=max(noise.time_offset_std_s, abs(self.time_offset_s)),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class SimulatedImuErrors:
+    """The calibration errors one :func:`simulate_imu` call realised (the truth a pipeline states).
+
+    The arrays are stored read-only.
+    """
+
+    model: ImuErrors
+    """The error model they were drawn from."""
+    initial_bias: NDArray[np.float64]
+    """(6,) accelerometer [m/s^2] then gyroscope [rad/s] bias at the first sample."""
+    accel_scale: NDArray[np.float64]
+    """(3,) accelerometer scale-factor errors [-] (the axis reads ``1 + s`` times the truth)."""
+    gyro_scale: NDArray[np.float64]
+    """(3,) gyroscope scale-factor errors [-]."""
+    accel_misalignment: NDArray[np.float64]
+    """(3, 3) accelerometer misalignment ``I + A`` (``A`` off-diagonal, [rad])."""
+    gyro_misalignment: NDArray[np.float64]
+    """(3, 3) gyroscope misalignment ``I + A``."""
+    time_offset_s: float
+    """The sample stamped ``t`` measures the motion at ``t - time_offset_s`` [s]."""
+
+    def __post_init__(self) -> None:
+        for name in ("initial_bias", "accel_scale", "gyro_scale", "accel_misalignment", "gyro_misalignment"):
+            arr = np.array(getattr(self, name), dtype=np.float64)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @property
+    def accel_matrix(self) -> NDArray[np.float64]:
+        """(3, 3) ``(I + diag(s)) (I + A)``: measured = this @ true specific force (+ bias, noise)."""
+        return np.diag(1.0 + self.accel_scale) @ self.accel_misalignment
+
+    @property
+    def gyro_matrix(self) -> NDArray[np.float64]:
+        """(3, 3) ``(I + diag(s)) (I + A)`` of the gyroscope."""
+        return np.diag(1.0 + self.gyro_scale) @ self.gyro_misalignment
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable record: the model's settings and the realised values (SI units).
+
+        Returns
+        -------
+        dict
+            ``model`` (the :class:`ImuErrors` fields), ``initial_bias`` (6 floats),
+            ``accel_scale``, ``gyro_scale`` (3 each), ``accel_misalignment``,
+            ``gyro_misalignment`` (3 x 3 nested lists) and ``time_offset_s``.
+        """
+        return {
+            "model": asdict(self.model),
+            "initial_bias": self.initial_bias.tolist(),
+            "accel_scale": self.accel_scale.tolist(),
+            "gyro_scale": self.gyro_scale.tolist(),
+            "accel_misalignment": self.accel_misalignment.tolist(),
+            "gyro_misalignment": self.gyro_misalignment.tolist(),
+            "time_offset_s": float(self.time_offset_s),
+        }
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,11 +375,13 @@ class ImuMeasurements:
     gyro_radps: NDArray[np.float64]
     """(M, 3) angular velocity [rad/s]."""
     noise: ImuNoise = field(default_factory=ImuNoise)
-    """Noise model of the sensor."""
+    """Noise model of the sensor (with the calibration uncertainties it states)."""
     gravity_mps2: float = STANDARD_GRAVITY_MPS2
     """Magnitude of gravity, along world -z [m/s^2]."""
     true_bias: NDArray[np.float64] | None = None
     """(M, 6) simulated biases (accelerometer, gyroscope), for diagnostics; None for real data."""
+    simulated: SimulatedImuErrors | None = None
+    """The calibration errors a simulation realised; None for real data (or no simulated errors)."""
 
     def __post_init__(self) -> None:
         t = np.array(self.times_s, dtype=np.float64)
@@ -150,6 +396,8 @@ class ImuMeasurements:
         arrays = [t, acc, gyr]
         if self.true_bias is not None:
             bias = np.array(self.true_bias, dtype=np.float64)
+            if bias.shape != (t.size, 6):
+                raise DataFormatError(f"ImuMeasurements.true_bias: expected shape ({t.size}, 6), got {bias.shape}")
             arrays.append(bias)
             object.__setattr__(self, "true_bias", bias)
         for arr in arrays:
@@ -163,6 +411,34 @@ class ImuMeasurements:
         """Median sample period [s] (the last sample is held this long)."""
         return float(np.median(np.diff(self.times_s)))
 
+    def summary(self) -> dict[str, Any]:
+        """JSON-serialisable description for a pipeline's settings: rate, noise model and,
+        for a simulation, the realised calibration errors.
+
+        Returns
+        -------
+        dict
+            ``n_samples``, ``rate_hz``, ``t_start_s``, ``t_end_s``, ``gravity_mps2``, ``noise``
+            (the :class:`ImuNoise` fields) and ``simulated``
+            (:meth:`SimulatedImuErrors.to_dict`, or None).
+        """
+        return {
+            "n_samples": int(self.times_s.size),
+            "rate_hz": 1.0 / self.period_s,
+            "t_start_s": float(self.times_s[0]),
+            "t_end_s": float(self.times_s[-1]),
+            "gravity_mps2": float(self.gravity_mps2),
+            "noise": asdict(self.noise),
+            "simulated": None if self.simulated is None else self.simulated.to_dict(),
+        }
+
+
+def _misalignment(offdiag: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``I + A`` with the six off-diagonal entries of ``A`` from ``offdiag`` (row-major)."""
+    out = np.eye(3)
+    out[~np.eye(3, dtype=bool)] = offdiag
+    return out
+
 
 def simulate_imu(
     truth: PiecewiseTwistTrajectory,
@@ -173,73 +449,118 @@ def simulate_imu(
     noise: ImuNoise | None = None,
     initial_bias: ArrayLike | None = None,
     gravity_mps2: float = STANDARD_GRAVITY_MPS2,
+    errors: ImuErrors | None = None,
 ) -> ImuMeasurements:
     """Simulate a body-frame IMU along a ground-truth body trajectory.
 
     Parameters
     ----------
-    truth : body trajectory (poses and piecewise-constant body twists).
-    rate_hz : sample rate, 100-400 Hz typically [Hz].
-    t_start_s, t_end_s : time span to cover [s].
-    rng : seeded generator.
-    noise : sensor noise model; defaults when None.
-    initial_bias : (6,) accelerometer then gyroscope bias at ``t_start_s``; zero when None.
-    gravity_mps2 : magnitude of gravity along world -z [m/s^2].
+    truth : PiecewiseTwistTrajectory
+        Body trajectory (poses and piecewise-constant body twists).
+    rate_hz : float
+        Sample rate, 100-400 Hz typically [Hz].
+    t_start_s, t_end_s : float
+        Time span to cover [s].
+    rng : numpy.random.Generator
+        Seeded generator; every random quantity (errors, bias walk, white noise) comes from it.
+    noise : ImuNoise, optional
+        Sensor noise model; defaults when None.
+    initial_bias : (6,) array, optional
+        Accelerometer then gyroscope bias at ``t_start_s`` [m/s^2, rad/s]. When None: drawn
+        from the noise model's bias prior if ``errors.initial_bias``, else zero.
+    gravity_mps2 : float
+        Magnitude of gravity along world -z [m/s^2].
+    errors : ImuErrors, optional
+        Calibration errors to simulate; None: none (an ideal sensor with white noise and bias
+        random walk only; the random stream is then that of earlier versions).
 
     Returns
     -------
     ImuMeasurements
         Samples at ``t_start_s + i / rate_hz`` covering ``[t_start_s, t_end_s]``, with the
-        simulated biases in ``true_bias``.
+        simulated biases in ``true_bias``. With ``errors``: the realised errors in
+        ``simulated`` and their magnitudes stated in ``noise`` (:meth:`ImuErrors.stated`),
+        so that a back end that reads the noise model accounts for them.
 
     Raises
     ------
     ConfigError
-        If ``rate_hz`` is not positive, ``t_end_s <= t_start_s``, or ``initial_bias`` is not (6,).
+        If ``rate_hz`` is not positive, ``t_end_s <= t_start_s``, ``initial_bias`` is not
+        (6,) or ``errors`` is not an :class:`ImuErrors`.
 
     Notes
     -----
-    For sample ``i`` over ``[t_i, t_{i+1}]`` (``dt = 1 / rate``):
-    ``omega_i = Log(R_i^T R_{i+1}) / dt`` and ``a_i = (v_w(t_{i+1}) - v_w(t_i)) / dt`` with
-    ``v_w = R v_body``, ``f_i = R_i^T (a_i - g)``; so that noiseless samples integrated the
-    way GTSAM does reproduce the rotation and velocity at the sample times. Measurements are
-    ``f_i + b_a + n_a`` and ``omega_i + b_g + n_g`` with ``n ~ N(0, density^2 / dt)`` and the
-    biases performing a random walk of variance ``rw^2 dt`` per sample.
+    For sample ``i`` over ``[t_i, t_{i+1}]`` (``dt = 1 / rate``) at the true times
+    ``s_i = t_i - delta`` (``delta`` the time offset):
+    ``omega_i = Log(R(s_i)^T R(s_{i+1})) / dt`` and ``a_i = (v_w(s_{i+1}) - v_w(s_i)) / dt``
+    with ``v_w = R v_body``, ``f_i = R(s_i)^T (a_i - g)``; so that noiseless samples
+    integrated the way GTSAM does reproduce the rotation and velocity at the sample times.
+    Measurements are ``K_a f_i + b_a + n_a`` and ``K_g omega_i + b_g + n_g`` with
+    ``K = (I + diag(s)) (I + A)`` (scale factors ``s``, misalignment ``A``), ``n ~ N(0,
+    density^2 / dt)`` and the biases performing a random walk of variance ``rw^2 dt`` per
+    sample. The error draws (when ``errors`` is given) come first: 6 bias, 3 + 3 scale,
+    6 + 6 misalignment standard normals.
     """
     noise = noise or ImuNoise()
     if not (rate_hz > 0 and t_end_s > t_start_s):
         raise ConfigError(f"simulate_imu: expected rate_hz > 0 and t_end_s > t_start_s, got {rate_hz}, {t_start_s}, {t_end_s}")
+    if errors is not None and not isinstance(errors, ImuErrors):
+        raise ConfigError(f"simulate_imu: expected errors=ImuErrors or None, got {type(errors).__name__}")
+    realised: SimulatedImuErrors | None = None
+    if errors is not None:
+        draws = rng.standard_normal(24)
+        drawn_bias = draws[:6] * noise.bias_prior_std if errors.initial_bias else np.zeros(6)
+        scale = draws[6:12] * errors.scale_factor_std
+        mis = draws[12:24] * errors.misalignment_std_rad
+        bias_start = drawn_bias if initial_bias is None else np.array(initial_bias, dtype=np.float64)
+        if bias_start.shape != (6,):
+            raise ConfigError(f"simulate_imu: initial_bias must have shape (6,), got {bias_start.shape}")
+        realised = SimulatedImuErrors(
+            errors, bias_start, scale[:3], scale[3:], _misalignment(mis[:6]), _misalignment(mis[6:]),
+            float(errors.time_offset_s),
+        )
     dt = 1.0 / rate_hz
     n = int(np.ceil((t_end_s - t_start_s) / dt - 1e-9))
     t = t_start_s + np.arange(n + 1) * dt
-    poses = truth.poses(t)
-    v_world = np.einsum("nij,nj->ni", poses[:, :3, :3], truth.twist_at(t)[:, :3])
+    s = t - (realised.time_offset_s if realised is not None else 0.0)
+    poses = truth.poses(s)
+    v_world = np.einsum("nij,nj->ni", poses[:, :3, :3], truth.twist_at(s)[:, :3])
     g = np.array([0.0, 0.0, -gravity_mps2])
     rot = poses[:, :3, :3]
     gyro = np.array([so3_log(rot[i].T @ rot[i + 1]) / dt for i in range(n)])
     accel_world = np.diff(v_world, axis=0) / dt
     accel = np.einsum("nji,nj->ni", rot[:-1], accel_world - g)
-    bias0 = np.zeros(6) if initial_bias is None else np.array(initial_bias, dtype=np.float64)
-    if bias0.shape != (6,):
-        raise ConfigError(f"simulate_imu: initial_bias must have shape (6,), got {bias0.shape}")
+    if realised is not None:
+        accel = accel @ realised.accel_matrix.T
+        gyro = gyro @ realised.gyro_matrix.T
+        bias0 = realised.initial_bias
+    else:
+        bias0 = np.zeros(6) if initial_bias is None else np.array(initial_bias, dtype=np.float64)
+        if bias0.shape != (6,):
+            raise ConfigError(f"simulate_imu: initial_bias must have shape (6,), got {bias0.shape}")
     rw = np.array([noise.accel_bias_random_walk] * 3 + [noise.gyro_bias_random_walk] * 3)
     steps = rng.standard_normal((n, 6)) * rw * np.sqrt(dt)
     bias = bias0 + np.vstack([np.zeros((1, 6)), np.cumsum(steps[:-1], axis=0)])
     white = rng.standard_normal((n, 6)) * np.array(
         [noise.accel_noise_density] * 3 + [noise.gyro_noise_density] * 3
     ) / np.sqrt(dt)
+    stated = noise if errors is None else errors.stated(noise)
     return ImuMeasurements(
-        t[:-1], accel + bias[:, :3] + white[:, :3], gyro + bias[:, 3:] + white[:, 3:], noise, gravity_mps2, bias
+        t[:-1], accel + bias[:, :3] + white[:, :3], gyro + bias[:, 3:] + white[:, 3:], stated, gravity_mps2, bias,
+        realised,
     )
 
 
-def preintegration_params(imu: ImuMeasurements) -> gtsam.PreintegrationCombinedParams:
+def preintegration_params(imu: ImuMeasurements, dynamics: VehicleDynamics | None = None) -> gtsam.PreintegrationCombinedParams:
     """GTSAM combined preintegration parameters from the sensor's noise model (z up).
 
     Parameters
     ----------
     imu : ImuMeasurements
         Gives the gravity magnitude [m/s^2] and the noise densities and bias random walks.
+    dynamics : VehicleDynamics, optional
+        The platform's dynamics, with which stated calibration errors are folded into the
+        bias random walk (:meth:`ImuNoise.covering`); car dynamics when None.
 
     Returns
     -------
@@ -247,7 +568,7 @@ def preintegration_params(imu: ImuMeasurements) -> gtsam.PreintegrationCombinedP
         Covariances are the densities squared (continuous time).
     """
     p = gtsam.PreintegrationCombinedParams.MakeSharedU(imu.gravity_mps2)
-    nz = imu.noise
+    nz = imu.noise.covering(dynamics or VehicleDynamics.car(), imu.gravity_mps2)
     p.setAccelerometerCovariance(nz.accel_noise_density**2 * np.eye(3))
     p.setGyroscopeCovariance(nz.gyro_noise_density**2 * np.eye(3))
     p.setIntegrationCovariance(_INTEGRATION_VARIANCE * np.eye(3))
@@ -300,17 +621,198 @@ def preintegrate(
     return pim
 
 
-@register_backend("gtsam-imu")
-class GraphImu:
-    """Radar-inertial odometry: batch Levenberg-Marquardt over poses, velocities and biases.
+@dataclass(frozen=True, eq=False)
+class _RadarModel:
+    """What the radar factor is bound to: measurement, mounting, interval, observed components."""
+
+    measured: NDArray[np.float64]
+    """(m,) the observed components of the radar twist (v [m/s], omega [rad/s])."""
+    observed: NDArray[np.intp]
+    """(m,) their indices in (vx, vy, vz, wx, wy, wz)."""
+    rotation_br: NDArray[np.float64]
+    """(3, 3) ``R_br``."""
+    lever_arm_m: NDArray[np.float64]
+    """(3,) ``p_br`` [m]."""
+    dt_s: float
+    """Interval length [s]."""
+
+
+def error_radar_twist(
+    model: _RadarModel, this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None
+) -> NDArray[np.float64]:
+    """Radar factor on ``(X_k, V_k, X_{k+1}, V_{k+1})``: predicted minus measured radar twist, observed components.
 
     Parameters
     ----------
-    initial_pose : (4, 4) body pose at the first boundary; identity when None.
-    config : FusionConfig.
-    imu : body-frame IMU samples covering all boundaries.
-    covariances : compute per-pose marginal covariances (left None when GTSAM reports the
-        system as too ill-conditioned for Marginals, as on long runs with tiny bias random walks).
+    model : _RadarModel
+        Measurement and mounting (bound with :func:`functools.partial`).
+    this : gtsam.CustomFactor
+        The factor being evaluated (gives its four keys).
+    values : gtsam.Values
+        Current estimates of the variables.
+    jacobians : list or None
+        Filled with one Jacobian per key when not None: (m, 6) for a pose (GTSAM right
+        perturbation, (omega, p) order), (m, 3) for a world velocity.
+
+    Returns
+    -------
+    (m,) array
+        ``h(x)[observed] - measured`` [m/s, rad/s].
+
+    Notes
+    -----
+    ``v_b = (R_k^T V_k + R_{k+1}^T V_{k+1}) / 2``, ``w_b = Log(R_k^T R_{k+1}) / dt``,
+    ``h = (R_br^T (v_b - [p_br]_x w_b), R_br^T w_b)`` (the radar twist ``Ad(T_br^-1) xi_b``).
+    Derivatives (right perturbations ``R Exp(theta)``): ``d(R^T V)/dtheta = [R^T V]_x``,
+    ``d(R^T V)/dV = R^T``; with ``phi = Log(R_k^T R_{k+1})`` and ``J = J_r^-1(phi)``,
+    ``dw_b/dtheta_k = -J R_rel^T / dt``, ``dw_b/dtheta_{k+1} = J / dt``.
+    """
+    k0, k1, k2, k3 = this.keys()
+    x0, x1 = values.atPose3(k0), values.atPose3(k2)
+    r0, r1 = x0.rotation().matrix(), x1.rotation().matrix()
+    vel0, vel1 = values.atVector(k1), values.atVector(k3)
+    vb0, vb1 = r0.T @ vel0, r1.T @ vel1
+    r_rel = r0.T @ r1
+    h_log = np.zeros((3, 3), order="F")
+    phi = gtsam.Rot3.Logmap(gtsam.Rot3(r_rel), h_log)
+    w_b = phi / model.dt_s
+    rt_br = model.rotation_br.T
+    lever = hat(model.lever_arm_m)
+    pred = np.concatenate([rt_br @ ((vb0 + vb1) / 2 - lever @ w_b), rt_br @ w_b])
+    if jacobians is not None:
+        obs = model.observed
+        dw0 = -h_log @ r_rel.T / model.dt_s
+        dw1 = h_log / model.dt_s
+        for key_index, (dv_dth, dw_dth) in ((0, (hat(vb0) / 2, dw0)), (2, (hat(vb1) / 2, dw1))):
+            jac = np.zeros((6, 6))
+            jac[:3, :3] = rt_br @ (dv_dth - lever @ dw_dth)
+            jac[3:, :3] = rt_br @ dw_dth
+            jacobians[key_index] = jac[obs]
+        for key_index, r in ((1, r0), (3, r1)):
+            jac = np.zeros((6, 3))
+            jac[:3] = rt_br @ r.T / 2
+            jacobians[key_index] = jac[obs]
+    return pred[model.observed] - model.measured
+
+
+def radar_twist_factor(keys: tuple[int, int, int, int], step: RadarStep, config: FusionConfig) -> gtsam.CustomFactor | None:
+    """The radar factor of a measured step (see :func:`error_radar_twist`).
+
+    Parameters
+    ----------
+    keys : (int, int, int, int)
+        Keys of ``X_k``, ``V_k``, ``X_{k+1}``, ``V_{k+1}``.
+    step : RadarStep
+        A measured step: ``radar_twist`` [m/s, rad/s], ``radar_covariance`` and
+        ``extrinsics`` ``T_br`` (identity when None), ``dt_s`` [s].
+    config : FusionConfig
+        Gives the robust loss.
+
+    Returns
+    -------
+    gtsam.CustomFactor or None
+        Over the observed components (variance below :data:`UNOBSERVED_VARIANCE`) with their
+        marginal covariance; None when none is observed.
+
+    Raises
+    ------
+    DataFormatError
+        If the step has no radar twist or its covariance is not (6, 6).
+    """
+    if step.radar_twist is None or step.radar_covariance is None:
+        raise DataFormatError("gtsam-imu: expected a measured step with radar_twist and radar_covariance, got None")
+    twist = np.asarray(step.radar_twist, dtype=np.float64)
+    cov = np.asarray(step.radar_covariance, dtype=np.float64)
+    if twist.shape != (6,) or cov.shape != (6, 6):
+        raise DataFormatError(f"gtsam-imu: expected radar twist (6,) and covariance (6, 6), got {twist.shape}, {cov.shape}")
+    observed = np.flatnonzero(np.diag(cov) < UNOBSERVED_VARIANCE)
+    if observed.size == 0:
+        return None
+    t_br = np.eye(4) if step.extrinsics is None else np.asarray(step.extrinsics, dtype=np.float64)
+    marginal = cov[np.ix_(observed, observed)]
+    marginal = (marginal + marginal.T) / 2 + _RADAR_VARIANCE_FLOOR * np.eye(observed.size)
+    model = _RadarModel(twist[observed].copy(), observed, t_br[:3, :3].copy(), t_br[:3, 3].copy(), float(step.dt_s))
+    return gtsam.CustomFactor(_noise(marginal, config, robust=True), list(keys), partial(error_radar_twist, model))
+
+
+def error_vehicle_velocity(
+    this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None
+) -> NDArray[np.float64]:
+    """Vehicle factor on ``(X, V)``: the body's lateral and vertical velocity ``(R^T V)[1:3]`` (2,).
+
+    Parameters
+    ----------
+    this : gtsam.CustomFactor
+        The factor being evaluated (gives its keys).
+    values : gtsam.Values
+        Current estimates of the variables.
+    jacobians : list or None
+        Filled when not None: rows 1-2 of ``[[R^T V]_x, 0]`` (2, 6) for the pose and of
+        ``R^T`` (2, 3) for the velocity.
+
+    Returns
+    -------
+    (2,) array
+        Body (vy, vz) [m/s]; the vehicle model says zero.
+    """
+    pose = values.atPose3(this.keys()[0])
+    vel = values.atVector(this.keys()[1])
+    rt = pose.rotation().matrix().T
+    v_body = rt @ vel
+    if jacobians is not None:
+        h_pose = np.zeros((3, 6))
+        h_pose[:, :3] = hat(v_body)
+        jacobians[0] = h_pose[1:]
+        jacobians[1] = rt[1:]
+    return v_body[1:]
+
+
+def vehicle_velocity_factor(pose_key: int, vel_key: int, config: FusionConfig) -> gtsam.CustomFactor:
+    """The vehicle model's zero lateral and vertical body velocity (see :func:`error_vehicle_velocity`).
+
+    Parameters
+    ----------
+    pose_key, vel_key : int
+        Keys of the pose and world velocity at one boundary.
+    config : FusionConfig
+        ``config.vehicle`` gives ``lateral_std_mps`` and ``vertical_std_mps`` [m/s].
+
+    Returns
+    -------
+    gtsam.CustomFactor
+
+    Raises
+    ------
+    ConfigError
+        If ``config.vehicle`` is None.
+    """
+    if config.vehicle is None:
+        raise ConfigError("gtsam-imu: expected FusionConfig.vehicle for a vehicle factor, got None")
+    sigmas = np.array([config.vehicle.lateral_std_mps, config.vehicle.vertical_std_mps])
+    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(sigmas), [pose_key, vel_key], error_vehicle_velocity)
+
+
+@register_backend("gtsam-imu")
+class GraphImu:
+    """Radar-inertial odometry over poses, world velocities and IMU biases (see the module).
+
+    Online: :meth:`add` inserts the step's factors into iSAM2 and returns the newest pose with
+    its marginal covariance. Smoothed: :meth:`trajectory` runs Levenberg-Marquardt over the
+    whole graph from the iSAM2 estimate (to convergence) and returns every pose with its
+    marginal covariance (GTSAM ``Marginals``).
+
+    Parameters
+    ----------
+    initial_pose : (4, 4) array, optional
+        Body pose at the first boundary (its roll and pitch fix the direction of gravity);
+        identity when None.
+    config : FusionConfig, optional
+        Initial-pose std, robust loss, vehicle model and dynamics (the latter widen the IMU
+        noise model by its stated calibration errors, :meth:`ImuNoise.covering`).
+    imu : ImuMeasurements
+        Body-frame IMU samples covering all boundaries.
+    covariances : bool
+        Compute marginal pose covariances (online and smoothed).
 
     Raises
     ------
@@ -320,7 +822,7 @@ class GraphImu:
 
     name: ClassVar[str]
     """Registered name, ``"gtsam-imu"``."""
-    modes: ClassVar[tuple[str, ...]] = ("smoothed",)
+    modes: ClassVar[tuple[str, ...]] = ("online", "smoothed")
     needs_imu: ClassVar[bool] = True
 
     def __init__(
@@ -334,78 +836,130 @@ class GraphImu:
             raise ConfigError(f"gtsam-imu: expected imu=ImuMeasurements, got {type(imu).__name__}")
         self.config = config or FusionConfig()
         self.imu = imu
-        self.params = preintegration_params(imu)
+        self.noise = imu.noise.covering(self.config.dynamics, imu.gravity_mps2)
+        """The noise model the graph uses (calibration errors folded in)."""
+        self.params = preintegration_params(imu, self.config.dynamics)
         self.covariances = covariances
         self._pose0 = as_pose("initial_pose", initial_pose)
         self.graph = gtsam.NonlinearFactorGraph()
+        """Every factor so far (the smoother's graph)."""
         self.initial = gtsam.Values()
+        """The initial guess of every variable (IMU predictions from the online estimate)."""
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(_ISAM2_RELINEARIZE_THRESHOLD)
+        params.relinearizeSkip = _ISAM2_RELINEARIZE_SKIP
+        # QR rather than Cholesky: the tight initial-pose prior next to weak velocity and bias
+        # directions makes the incremental normal equations too ill-conditioned for Cholesky.
+        params.setFactorization("QR")
+        self.isam = gtsam.ISAM2(params)
         self._times: list[float] = []
         self._bridged = [False]
-        self._guess = gtsam.Pose3(self._pose0)
+        self.result: gtsam.Values | None = None
+
+    def _first_factors(self, step: RadarStep, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+        self._times.append(step.t_start_s)
+        graph.add(pose_prior(X(0), self._pose0, self.config))
+        v0 = self._pose0[:3, :3] @ step.twist[:3]  # the mean is only a start: the prior is wide
+        graph.add(gtsam.PriorFactorVector(V(0), v0, gtsam.noiseModel.Isotropic.Sigma(3, _VELOCITY_PRIOR_STD_MPS)))
+        graph.add(
+            gtsam.PriorFactorConstantBias(
+                Bk(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(self.noise.bias_prior_std)
+            )
+        )
+        if self.config.vehicle is not None:
+            graph.add(vehicle_velocity_factor(X(0), V(0), self.config))
+        values.insert(X(0), gtsam.Pose3(self._pose0))
+        values.insert(V(0), v0)
+        values.insert(Bk(0), gtsam.imuBias.ConstantBias())
+        self._state = (gtsam.Pose3(self._pose0), np.asarray(v0, dtype=np.float64), gtsam.imuBias.ConstantBias())
 
     def add(self, step: RadarStep) -> PoseEstimate:
-        """Append the IMU factor of the interval and, for a valid step, the radar factors.
+        """Insert the IMU factor of the interval, the radar factor of a measured step and the
+        vehicle factor; update iSAM2 and return the newest pose.
 
         Parameters
         ----------
         step : RadarStep
-            The next interval (body twist [m/s, rad/s] and covariance); the first step also
-            sets the priors on ``X_0``, ``V_0`` and ``B_0``.
+            The next interval; a measured one brings ``radar_twist`` [m/s, rad/s],
+            ``radar_covariance`` and ``extrinsics``. The first step also sets the priors.
+
+        Returns
+        -------
+        PoseEstimate
+            The online estimate of the pose at ``step.t_end_s`` (from this and earlier steps),
+            with its marginal covariance ((v, omega) order) when ``covariances`` is set.
 
         Raises
         ------
         DataFormatError
-            If the IMU samples do not cover the interval.
+            If the IMU samples do not cover the interval or a measured step lacks its radar twist.
         """
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
         k = len(self._times) - 1 if self._times else 0
         if not self._times:
-            self._times.append(step.t_start_s)
-            nz = self.imu.noise
-            self.graph.add(pose_prior(X(0), self._pose0, self.config))
-            r0 = self._pose0[:3, :3]
-            v0 = r0 @ step.twist[:3]
-            cov_v0 = r0 @ step.covariance[:3, :3] @ r0.T + _VELOCITY_PRIOR_STD_MPS**2 * np.eye(3)
-            self.graph.add(gtsam.PriorFactorVector(V(0), v0, gtsam.noiseModel.Gaussian.Covariance(cov_v0)))
-            bias_sigmas = np.array([nz.accel_bias_prior_std] * 3 + [nz.gyro_bias_prior_std] * 3)
-            self.graph.add(
-                gtsam.PriorFactorConstantBias(Bk(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas))
-            )
-            self.initial.insert(X(0), gtsam.Pose3(self._pose0))
-            self.initial.insert(V(0), v0)
-            self.initial.insert(Bk(0), gtsam.imuBias.ConstantBias())
-        pim = preintegrate(self.imu, step.t_start_s, step.t_end_s, self.params)
-        self.graph.add(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), Bk(k), Bk(k + 1), pim))
+            self._first_factors(step, graph, values)
+        pose_k, vel_k, bias_k = self._state
+        pim = preintegrate(self.imu, step.t_start_s, step.t_end_s, self.params, bias_k)
+        graph.add(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), Bk(k), Bk(k + 1), pim))
         if step.measured:
-            # The interval's constant twist holds at both of its ends; each end gets half the weight.
-            self.graph.add(radar_between_factor(X(k), X(k + 1), step, self.config))
-            for j in (k, k + 1):
-                self.graph.add(
-                    body_velocity_factor(
-                        X(j), V(j), step.twist[:3], 2 * _DOUBLE_USE_INFLATION * step.covariance[:3, :3], self.config
-                    )
-                )
-        self._guess = self._guess.compose(gtsam.Pose3.Expmap(to_gtsam_twist(step.twist) * step.dt_s))
-        self.initial.insert(X(k + 1), self._guess)
-        self.initial.insert(V(k + 1), self._guess.rotation().matrix() @ step.twist[:3])
-        self.initial.insert(Bk(k + 1), gtsam.imuBias.ConstantBias())
+            radar = radar_twist_factor((X(k), V(k), X(k + 1), V(k + 1)), step, self.config)
+            if radar is not None:
+                graph.add(radar)
+        if self.config.vehicle is not None:
+            graph.add(vehicle_velocity_factor(X(k + 1), V(k + 1), self.config))
+        predicted = pim.predict(gtsam.NavState(pose_k, vel_k), bias_k)
+        values.insert(X(k + 1), predicted.pose())
+        values.insert(V(k + 1), predicted.velocity())
+        values.insert(Bk(k + 1), bias_k)
+        self.graph.push_back(graph)
+        self.initial.insert(values)
+        self.isam.update(graph, values)
+        pose = self.isam.calculateEstimatePose3(X(k + 1))
+        self._state = (
+            pose,
+            np.asarray(self.isam.calculateEstimateVector(V(k + 1)), dtype=np.float64),
+            self.isam.calculateEstimateConstantBias(Bk(k + 1)),
+        )
         self._times.append(step.t_end_s)
         self._bridged.append(not step.measured)
-        return PoseEstimate(step.t_end_s, self._guess.matrix(), None, not step.measured)
+        cov = to_gtsam_covariance(self.isam.marginalCovariance(X(k + 1))) if self.covariances else None
+        return PoseEstimate(step.t_end_s, pose.matrix(), cov, not step.measured)
 
     def optimize(self) -> gtsam.Values:
-        """Levenberg-Marquardt solution from the radar dead-reckoning guess.
+        """Levenberg-Marquardt over the whole graph from the current iSAM2 estimate.
 
         Returns
         -------
         gtsam.Values
             Poses ``X(k)``, world velocities ``V(k)`` [m/s] and biases ``Bk(k)``.
+
+        Raises
+        ------
+        EstimationError
+            If no step has been added, or Levenberg-Marquardt makes no progress from a bad start.
         """
+        if not self._times:
+            raise EstimationError("gtsam-imu: expected at least one step before optimising, got none")
         params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(100)
-        params.setRelativeErrorTol(1e-12)
+        params.setMaxIterations(_LM_MAX_ITERATIONS)
+        params.setRelativeErrorTol(_LM_RELATIVE_TOL)
         params.setAbsoluteErrorTol(0.0)
-        params.setLinearSolverType("MULTIFRONTAL_QR")  # Cholesky fails on weak-rotation graphs
-        return optimize_or_raise(self.graph, self.initial, params, self.name)
+        params.setLinearSolverType("MULTIFRONTAL_QR")  # Cholesky loses digits here: LM crawls
+        return optimize_or_raise(self.graph, self.isam.calculateEstimate(), params, self.name)
+
+    def _marginals(self, result: gtsam.Values) -> NDArray[np.float64] | None:
+        """(n, 6, 6) marginal pose covariances ((v, omega) order) at ``result``, from one QR
+        factorisation (iSAM2 with QR; GTSAM's ``Marginals`` uses Cholesky, which finds this
+        system indeterminate); None when that fails."""
+        params = gtsam.ISAM2Params()
+        params.setFactorization("QR")
+        try:
+            solver = gtsam.ISAM2(params)
+            solver.update(self.graph, result)
+            return np.array([to_gtsam_covariance(solver.marginalCovariance(X(k))) for k in range(len(self._times))])
+        except RuntimeError:  # GTSAM finds the joint system too ill-conditioned: no covariances
+            return None
 
     def trajectory(self) -> Trajectory:
         """The smoothed body trajectory (and marginal pose covariances when asked).
@@ -413,19 +967,18 @@ class GraphImu:
         Returns
         -------
         Trajectory
-            ``n_steps + 1`` poses; (6, 6) covariances in (v, omega) order, or None when not
-            asked or when GTSAM cannot compute the marginals.
+            ``n_steps + 1`` poses; (6, 6) covariances in (v, omega) order ([m^2, rad^2]), or
+            None when not asked or when GTSAM cannot compute the marginals.
+
+        Raises
+        ------
+        EstimationError
+            As :meth:`optimize`.
         """
         result = self.optimize()
         n = len(self._times)
         poses = np.array([result.atPose3(X(k)).matrix() for k in range(n)])
-        covs = None
-        if self.covariances:
-            try:
-                marginals = gtsam.Marginals(self.graph, result)
-                covs = np.array([to_gtsam_covariance(marginals.marginalCovariance(X(k))) for k in range(n)])
-            except RuntimeError:  # GTSAM finds the joint system too ill-conditioned: no covariances
-                covs = None
+        covs = self._marginals(result) if self.covariances else None
         self.result = result
         return Trajectory(np.array(self._times), poses, covs, self.name, np.array(self._bridged))
 
@@ -436,5 +989,12 @@ class GraphImu:
         -------
         (N, 6) array
             Accelerometer [m/s^2] then gyroscope [rad/s] bias at each boundary.
+
+        Raises
+        ------
+        EstimationError
+            If :meth:`trajectory` has not been called.
         """
+        if self.result is None:
+            raise EstimationError("gtsam-imu: expected trajectory() before biases(), got no smoothed solution")
         return np.array([self.result.atConstantBias(Bk(k)).vector() for k in range(len(self._times))])
