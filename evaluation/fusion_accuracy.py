@@ -11,6 +11,7 @@ Writes ``evaluation/results/fusion_accuracy.md`` and prints the same table.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -19,8 +20,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import machine, write_result  # noqa: E402
 
+BACKENDS = ("dead-reckoning", "ekf", "ekf-imu", "gtsam-batch", "gtsam-isam2", "gtsam-imu")
+
+
 def main() -> None:
-    from radar_odom.fusion import fuse, pose_errors
+    from radar_odom.fusion import backend_class, fuse_modes, pose_errors
     from radar_odom.fusion.synthetic import (
         DEFAULT_RADAR_STD,
         SCENARIO_EXTRINSICS,
@@ -29,23 +33,36 @@ def main() -> None:
         seeded_drive,
         simulate_estimates,
     )
+    from radar_odom.metrics import pose_nees
+
+    from radar_odom.fusion.base import interval_bounds
+    from radar_odom.fusion.imu import ImuErrors, simulate_imu
 
     extrinsics = SCENARIO_EXTRINSICS
-    truth, times, truth_poses, imu = seeded_drive()
+    truth, times, truth_poses, _ = seeded_drive()
+    # The drive's IMU with realistic calibration errors (biases drawn from the prior, scale
+    # factors, misalignment, a 5 ms radar-IMU offset), seed 2.
+    imu = simulate_imu(truth, 200.0, 0.0, interval_bounds(times)[-1], np.random.default_rng(2), errors=ImuErrors())
     estimates = simulate_estimates(truth, times, DEFAULT_RADAR_STD, np.random.default_rng(1), extrinsics=extrinsics)
-    rows = ["| back end | position RMS [m] | final position error [m] | rotation RMS [deg] |", "|---|---:|---:|---:|"]
-    for name in ("dead-reckoning", "ekf", "gtsam-batch", "gtsam-isam2", "gtsam-imu"):
-        traj = fuse(estimates, name, extrinsics=extrinsics, imu=imu if name == "gtsam-imu" else None)
-        pos, rot = pose_errors(traj, truth_poses)
-        rows.append(
-            f"| {name} | {np.sqrt(np.mean(pos**2)):.4f} | {pos[-1]:.4f} | {np.degrees(np.sqrt(np.mean(rot**2))):.3f} |"
-        )
-        print(rows[-1], flush=True)
+    rows = [
+        "| back end | mode | position RMS [m] | final position error [m] | rotation RMS [deg] | pose NEES (6 dof) |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for name in BACKENDS:
+        imu_arg = imu if backend_class(name).needs_imu else None
+        for mode, traj in fuse_modes(estimates, name, extrinsics=extrinsics, initial_pose=truth_poses[0], imu=imu_arg).items():
+            pos, rot = pose_errors(traj, truth_poses)
+            nees = f"{pose_nees(traj, truth_poses):.2f}" if traj.covariances is not None else "-"
+            rows.append(
+                f"| {name} | {mode} | {np.sqrt(np.mean(pos**2)):.4f} | {pos[-1]:.4f} | "
+                f"{np.degrees(np.sqrt(np.mean(rot**2))):.3f} | {nees} |"
+            )
+            print(rows[-1], flush=True)
     text = "\n".join(
         [
             f"`python evaluation/fusion_accuracy.py` on {machine()}: {SCENARIO_UPDATES} updates at "
             f"{SCENARIO_RATE_HZ:g} Hz, "
-            f"seeds 1 (twists) and 2 (IMU).",
+            f"seeds 1 (twists) and 2 (IMU, realistic calibration errors: {json.dumps(imu.simulated.to_dict())}).",
             "",
             *rows,
             "",

@@ -126,6 +126,11 @@ class EvaluationConfig:
     """Pose pairs of the evo RPE are this many frames apart (1.85 s with Table I)."""
     drive: DriveConfig = field(default_factory=DriveConfig)
     """Virtual radar settings; its ``seed`` and its scatterers' ``seed`` are replaced by ``seed``."""
+    imu_errors: Any = None
+    """Calibration errors of the simulated IMU (:class:`~radar_odom.fusion.imu.ImuErrors`):
+    None gives the default realistic ones (initial biases drawn from the bias prior, scale
+    factors, misalignment, a radar-IMU time offset), ``ImuErrors.none()`` an ideal IMU. The
+    realised values are stated in the run's settings."""
     fusion_config: FusionConfig = field(default_factory=lambda: FusionConfig(vehicle=VehicleModel()))
     """Motion prior, vehicle model and priors of every back end. Every scene here is a car
     drive with the body at the rear axle, so the default turns the car model on
@@ -299,6 +304,8 @@ class FusionJob:
     """Pose-pair distance of the evo RPE [frames]."""
     fusion_config: FusionConfig = field(default_factory=FusionConfig)
     """Priors, vehicle model and motion prior of the back ends."""
+    imu_errors: Any = None
+    """Calibration errors of the simulated IMU (None: the default realistic ones)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -331,17 +338,23 @@ class MethodRun:
     """(N, 6) the radar's true twist at each estimate's time, radar axes [m/s, rad/s]."""
     runs: tuple[FusionRun, ...]
     """One per fusion back end and mode."""
+    imu: dict[str, Any] | None = None
+    """The simulated IMU's description with its realised calibration errors (``ImuMeasurements.summary()``),
+    when a back end used one."""
 
 
 def _clean(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-def _imu(drive: Drive, t0: float, t1: float, rate_hz: float, seed: int, label: str) -> Any:
-    from radar_odom.fusion.imu import simulate_imu
+def _imu(drive: Drive, t0: float, t1: float, rate_hz: float, seed: int, label: str, errors: Any = None) -> Any:
+    """The scene's simulated body IMU: seeded by the evaluation's seed and the scene label, so
+    every method of a scene sees the same IMU; realistic calibration errors unless ``errors``
+    says otherwise."""
+    from radar_odom.fusion.imu import ImuErrors, simulate_imu
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(label.encode())]))
-    return simulate_imu(drive.car.to_piecewise_twist(), rate_hz, t0, t1, rng)
+    return simulate_imu(drive.car.to_piecewise_twist(), rate_hz, t0, t1, rng, errors=errors or ImuErrors())
 
 
 def run_fusion(job: FusionJob) -> MethodRun:
@@ -387,7 +400,7 @@ def run_fusion(job: FusionJob) -> MethodRun:
             if steps is None:
                 raise _StepsFailed(steps_error)
             if backend_class(backend).needs_imu and imu is None:
-                imu = _imu(drive, bounds[0], bounds[-1], job.imu_rate_hz, job.seed, job.scene.label)
+                imu = _imu(drive, bounds[0], bounds[-1], job.imu_rate_hz, job.seed, job.scene.label, job.imu_errors)
             trajs = run_backend(
                 steps,
                 backend,
@@ -422,7 +435,9 @@ def run_fusion(job: FusionJob) -> MethodRun:
                 runtime_s=round(job.estimator_s + fusion_s, 3),
             )
             runs.append(FusionRun(backend, mode, traj, truth, row))
-    return MethodRun(job.scene.label, job.method, tuple(estimates), truth_twists, tuple(runs))
+    return MethodRun(
+        job.scene.label, job.method, tuple(estimates), truth_twists, tuple(runs), None if imu is None else imu.summary()
+    )
 
 
 class _StepsFailed(Exception):
@@ -598,6 +613,7 @@ def evaluate(
                     config.seed,
                     config.rpe_delta_frames,
                     config.fusion_config,
+                    config.imu_errors,
                 )
             )
     methods = executor.map(run_fusion, fusion_jobs, progress=progress, desc="fusion")

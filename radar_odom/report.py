@@ -207,6 +207,7 @@ def _settings(result: EvaluationResult) -> dict[str, Any]:
         "scenes": [dataclasses.asdict(s) for s in result.scenes],
         "fusion_config": _jsonable(dataclasses.asdict(cfg.fusion_config)),
         "fusion_modes": {b: list(_backend_modes(b)) for b in cfg.fusion},
+        "imu": _jsonable({m.scene: m.imu for m in result.methods if m.imu is not None}),
         "drive": repr(cfg.drive_config),
         "radar_odom_version": radar_odom.__version__,
         "machine": {

@@ -128,3 +128,14 @@ def test_bad_use_gets_clear_errors(drive):
         odo.register_estimate(estimates[4], PERIOD_S)
     with pytest.raises(DataFormatError, match="expected a Frame"):
         odo.register_frame(estimates[6])  # type: ignore[arg-type]
+
+
+def test_both_modes_from_one_run_are_the_online_and_the_smoothed_poses(drive):
+    truth_poses, estimates = drive
+    kw = dict(extrinsics=SCENARIO_EXTRINSICS, initial_pose=truth_poses[0])
+    both = fuse_modes(estimates, "gtsam-isam2", **kw)
+    online = fuse(estimates, "gtsam-isam2", mode="online", **kw)
+    smoothed = fuse(estimates, "gtsam-isam2", mode="smoothed", **kw)
+    np.testing.assert_allclose(both["online"].poses, online.poses, atol=1e-12)
+    np.testing.assert_allclose(both["smoothed"].poses, smoothed.poses, atol=1e-9)
+    assert np.max(np.abs(online.poses[:-5, :3, 3] - smoothed.poses[:-5, :3, 3])) > 1e-6  # they differ

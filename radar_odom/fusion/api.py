@@ -142,7 +142,7 @@ def run_backend(
         full = fusion.trajectory()
         if "smoothed" in wanted:
             out["smoothed"] = full
-        if "online" in wanted:
+        if "online" in wanted and cls.modes == ("online",):
             out["online"] = full  # an online-only back end's trajectory is its online poses
     if "online" in wanted and "online" not in out:
         first = as_pose("initial_pose", initial_pose)

@@ -672,7 +672,9 @@ class EkfImuBackend:
     def _start(self, step: RadarStep) -> RadarInertialEkf:
         r0 = self._pose0[:3, :3]
         state = ImuState(r0, self._pose0[:3, 3].copy(), r0 @ step.twist[:3], np.zeros(3), np.zeros(3))
-        nz = self.imu.noise
+        # The sensor's calibration errors (scale, misalignment, time offset) folded into the
+        # bias prior and random walk, as gtsam-imu does.
+        nz = self.imu.noise.covering(self.config.dynamics, self.imu.gravity_mps2)
         cov_v = _INITIAL_VELOCITY_INFLATION * step.covariance[:3, :3] + np.diag(self.config.twist_psd[:3]) * step.dt_s / 2
         p = np.zeros((STATE_DIM, STATE_DIM))
         p[P_, P_] = p[TH, TH] = self.config.initial_pose_std**2 * np.eye(3)
@@ -715,7 +717,7 @@ class EkfImuBackend:
             extrinsics = np.eye(4) if step.extrinsics is None else step.extrinsics
             gate = ekf.update_radar(
                 step.radar_twist, step.radar_covariance, gyro_mean,
-                self.imu.noise.gyro_noise_density**2 / step.dt_s, extrinsics, self.gate_probability,
+                ekf.noise.gyro_noise_density**2 / step.dt_s, extrinsics, self.gate_probability,
             )
             if gate.rejected:
                 self.rejected_steps.append(len(self.gates))
