@@ -6,7 +6,8 @@ radar twists (default noise, seed 1).
 
     python evaluation/fusion_accuracy.py
 
-Writes ``evaluation/results/fusion_accuracy.md`` and prints the same table.
+Writes ``evaluation/results/fusion_accuracy.md`` and prints the same tables: one drive (seed 1)
+and the ensemble of 20 seeded drives that the pose NEES needs (one drive's NEES is one draw).
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import machine, write_result  # noqa: E402
 
+ENSEMBLE = 20
+"""Seeded drives of the consistency table."""
 BACKENDS = ("dead-reckoning", "ekf", "ekf-imu", "gtsam-batch", "gtsam-isam2", "gtsam-imu")
 
 
@@ -58,6 +61,35 @@ def main() -> None:
                 f"{np.degrees(np.sqrt(np.mean(rot**2))):.3f} | {nees} |"
             )
             print(rows[-1], flush=True)
+    # Consistency is a property of the ensemble: the NEES of one drive is one draw of a sum of
+    # strongly correlated terms. Mean over seeded drives (radar noise and IMU, errors included).
+    nees: dict[tuple[str, str], list[float]] = {}
+    pos_rms: dict[tuple[str, str], list[float]] = {}
+    bounds = interval_bounds(times)
+    for seed in range(ENSEMBLE):
+        rng = np.random.default_rng(1000 + seed)
+        imu_k = simulate_imu(truth, 200.0, 0.0, bounds[-1], rng, errors=ImuErrors())
+        est_k = simulate_estimates(truth, times, DEFAULT_RADAR_STD, rng, extrinsics=extrinsics)
+        for name in BACKENDS:
+            imu_arg = imu_k if backend_class(name).needs_imu else None
+            for mode, traj in fuse_modes(est_k, name, extrinsics=extrinsics, initial_pose=truth_poses[0], imu=imu_arg).items():
+                if traj.covariances is not None:
+                    nees.setdefault((name, mode), []).append(pose_nees(traj, truth_poses))
+                pos_rms.setdefault((name, mode), []).append(float(np.sqrt(np.mean(pose_errors(traj, truth_poses)[0] ** 2))))
+    ens = [
+        f"Over {ENSEMBLE} seeded drives (seeds 1000-{1000 + ENSEMBLE - 1}: radar noise and a realistic IMU each):",
+        "",
+        "| back end | mode | median position RMS [m] | pose NEES, mean over drives (6 dof: 3-12 is within a factor 2) "
+        "| NEES of single drives, 10-90 % |",
+        "|---|---|---:|---:|---|",
+    ]
+    for key, values in pos_rms.items():
+        v = np.array(nees.get(key, [np.nan]))
+        ens.append(
+            f"| {key[0]} | {key[1]} | {np.median(values):.4f} | {np.mean(v):.2f} | "
+            f"{np.percentile(v, 10):.1f}-{np.percentile(v, 90):.1f} |"
+        )
+    rows += ["", *ens]
     text = "\n".join(
         [
             f"`python evaluation/fusion_accuracy.py` on {machine()}: {SCENARIO_UPDATES} updates at "
