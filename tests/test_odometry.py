@@ -139,3 +139,45 @@ def test_both_modes_from_one_run_are_the_online_and_the_smoothed_poses(drive):
     np.testing.assert_allclose(both["online"].poses, online.poses, atol=1e-12)
     np.testing.assert_allclose(both["smoothed"].poses, smoothed.poses, atol=1e-9)
     assert np.max(np.abs(online.poses[:-5, :3, 3] - smoothed.poses[:-5, :3, 3])) > 1e-6  # they differ
+
+
+def test_vehicle_model_gives_the_yaw_rate_of_a_doppler_only_radar_through_its_lever_arm():
+    """A side-looking radar 2 m ahead of the rear axle measures vx and the lateral velocity
+    yaw_rate * 2 m; with the car model the yaw rate follows from the latter, to within the
+    radar's velocity noise over the lever arm; without it the yaw rate is just the 1 rad/s prior's 0."""
+    from radar_odom.fusion.base import StepBuilder
+    from radar_odom.motion import PiecewiseTwistTrajectory, se3_exp
+
+    rng = np.random.default_rng(3)
+    mounting = se3_exp([2.0, -0.9, 0.5, 0.0, 0.0, -np.pi / 2])
+    n, dt = 200, 0.0185
+    knots = np.arange(n + 1) * dt
+    yaw_rate = 0.3 * np.sin(np.arange(n) * dt)
+    twists = np.column_stack([np.full(n, 10.0), np.zeros((n, 4)), yaw_rate])
+    truth = PiecewiseTwistTrajectory(knots, twists)
+    times = (knots[:-1] + knots[1:]) / 2
+    std_v = 0.01
+    noise = [std_v] * 3 + [0.0] * 3
+    est = simulate_estimates(truth, times, noise, rng, extrinsics=mounting)
+    doppler = [
+        EgoMotion(e.time_s, e.velocity_mps, np.zeros(3), np.diag([std_v**2] * 3 + [UNOBSERVED_VARIANCE] * 3), 30, True)
+        for e in est
+    ]
+    car = StepBuilder(mounting, FusionConfig(vehicle=VehicleModel()))
+    free = StepBuilder(mounting, FusionConfig())
+    car_wz = np.array([car.push(e, t - dt / 2, t + dt / 2).twist[5] for e, t in zip(doppler, times)])
+    free_wz = np.array([free.push(e, t - dt / 2, t + dt / 2).twist[5] for e, t in zip(doppler, times)])
+    # Lateral slip allowed by the model (0.05 m/s) is not present in the truth, so the error is
+    # the radar noise over the lever arm: std_v / 2 m, with a margin of 4 sigma.
+    assert np.sqrt(np.mean((car_wz - yaw_rate) ** 2)) < 4 * std_v / 2.0
+    assert np.sqrt(np.mean((free_wz - yaw_rate) ** 2)) > 0.1  # the free body does not know it
+    kw = dict(extrinsics=mounting, initial_pose=truth.poses(np.array([0.0]))[0])
+    bounds = np.append(times - dt / 2, times[-1] + dt / 2)
+    true_poses = truth.poses(bounds)
+    with_car = fuse(doppler, "dead-reckoning", config=FusionConfig(vehicle=VehicleModel()), **kw)
+    err_car = pose_errors(with_car, true_poses)[0]
+    err_free = pose_errors(fuse(doppler, "dead-reckoning", **kw), true_poses)[0]
+    # The end position is within its own claimed uncertainty (which allows the model's side
+    # slip, absent here), and the free body, integrating a zero yaw rate, is metres off.
+    assert err_car[-1] < 4 * np.sqrt(np.trace(with_car.covariances[-1][:3, :3]))
+    assert err_car[-1] < 0.2 and err_free[-1] > 1.0
