@@ -327,3 +327,179 @@ def pose_nees(trajectory: Trajectory, truth_poses: ArrayLike) -> float:
         except np.linalg.LinAlgError:
             continue
     return float(np.mean(values)) if values else math.nan
+
+
+# -- consistency of the claimed covariances (velocity and rotation NEES) ------------------
+
+CHI2_3DOF_99 = 11.345
+"""99 % point of chi-square with 3 degrees of freedom: a consistent 3-dof NEES exceeds it in 1 %
+of frames."""
+
+
+def _claims_rotation(estimate: EgoMotion) -> bool:
+    """Whether an estimate claims its rotation: ``diagnostics["rotation_claimed"]`` when the
+    estimator says so, else every rotation variance finite and below 1 (rad/s)^2."""
+    if not estimate.valid:
+        return False
+    flag = estimate.diagnostics.get("rotation_claimed")
+    if flag is not None:
+        return bool(flag)
+    var = np.diag(estimate.covariance)[3:]
+    return bool(np.all(np.isfinite(var)) and np.all(var < 1.0))
+
+
+def _block_nees(estimate: EgoMotion, truth: NDArray[np.float64], block: slice) -> float:
+    """``e^T C^-1 e`` of one 3-dof block (NaN when its covariance is unusable)."""
+    e = estimate.twist[block] - truth[block]
+    cov = estimate.covariance[block, block]
+    if not (np.all(np.isfinite(e)) and np.all(np.isfinite(cov))):
+        return math.nan
+    d = np.sqrt(np.diag(cov))
+    if np.any(d <= 0):
+        return math.nan
+    try:
+        return float((e / d) @ np.linalg.solve(cov / np.outer(d, d), e / d))  # Jacobi scaling
+    except np.linalg.LinAlgError:
+        return math.nan
+
+
+def _truth_rows(name: str, estimates: Sequence[EgoMotion], truth_twists: ArrayLike) -> NDArray[np.float64]:
+    truth = np.asarray(truth_twists, dtype=np.float64)
+    if truth.shape != (len(estimates), 6):
+        raise DataFormatError(f"{name}: expected truth of shape ({len(estimates)}, 6), got {truth.shape}")
+    return truth
+
+
+def velocity_nees_values(estimates: Sequence[EgoMotion], truth_twists: ArrayLike) -> NDArray[np.float64]:
+    """Per-frame 3-dof velocity NEES ``e_v^T C_vv^-1 e_v`` (NaN for invalid frames), (N,).
+
+    Parameters
+    ----------
+    estimates : sequence of N EgoMotion
+        Per-frame estimates.
+    truth_twists : (N, 6) array
+        True twists (vx, vy, vz, wx, wy, wz) [m/s, rad/s].
+
+    Returns
+    -------
+    (N,) array
+        The squared Mahalanobis velocity error of each frame; chi-square(3) (mean 3) for a
+        consistent estimator.
+
+    Raises
+    ------
+    DataFormatError
+        If the truth does not have shape (N, 6).
+    """
+    truth = _truth_rows("velocity_nees_values", estimates, truth_twists)
+    return np.array(
+        [_block_nees(e, t, slice(0, 3)) if e.valid else math.nan for e, t in zip(estimates, truth)], dtype=np.float64
+    )
+
+
+def velocity_nees(estimates: Sequence[EgoMotion], truth_twists: ArrayLike) -> float:
+    """Mean 3-dof velocity NEES over the valid frames (3 for a consistent estimator).
+
+    Parameters
+    ----------
+    estimates : sequence of N EgoMotion
+        Per-frame estimates; invalid ones are left out.
+    truth_twists : (N, 6) array
+        True twists [m/s, rad/s].
+
+    Returns
+    -------
+    float
+        ``mean_k e_k^T C_k^-1 e_k`` over the velocity block; NaN when no frame is valid.
+    """
+    values = velocity_nees_values(estimates, truth_twists)
+    values = values[np.isfinite(values)]
+    return float(np.mean(values)) if values.size else math.nan
+
+
+def rotation_nees(estimates: Sequence[EgoMotion], truth_twists: ArrayLike) -> float | None:
+    """Mean 3-dof rotation NEES over the frames that claim their rotation.
+
+    Parameters
+    ----------
+    estimates : sequence of N EgoMotion
+        Per-frame estimates; a frame claims its rotation when ``diagnostics["rotation_claimed"]``
+        says so or, without that key, when its rotation variances are all below 1 (rad/s)^2.
+    truth_twists : (N, 6) array
+        True twists [m/s, rad/s].
+
+    Returns
+    -------
+    float or None
+        ``mean_k e_w^T C_ww^-1 e_w`` over the claiming frames (3 when consistent); None when no
+        frame claims its rotation.
+    """
+    truth = _truth_rows("rotation_nees", estimates, truth_twists)
+    values = [_block_nees(e, t, slice(3, 6)) for e, t in zip(estimates, truth) if _claims_rotation(e)]
+    values = [v for v in values if math.isfinite(v)]
+    return float(np.mean(values)) if values else None
+
+
+def rotation_claim_fraction(estimates: Sequence[EgoMotion]) -> float:
+    """Share of the valid frames that claim their rotation (see :func:`rotation_nees`), in [0, 1].
+
+    Parameters
+    ----------
+    estimates : sequence of EgoMotion
+
+    Returns
+    -------
+    float
+        Claiming frames over valid frames; NaN when no frame is valid.
+    """
+    valid = [e for e in estimates if e.valid]
+    return float(np.mean([_claims_rotation(e) for e in valid])) if valid else math.nan
+
+
+def claimed_rotation_rmse(estimates: Sequence[EgoMotion], truth_twists: ArrayLike) -> NDArray[np.float64] | None:
+    """RMS error (wx, wy, wz) [rad/s] over the frames that claim their rotation; None if none do.
+
+    Parameters
+    ----------
+    estimates : sequence of N EgoMotion
+    truth_twists : (N, 6) array
+        True twists [m/s, rad/s].
+
+    Returns
+    -------
+    (3,) array or None
+    """
+    truth = _truth_rows("claimed_rotation_rmse", estimates, truth_twists)
+    err = [e.angular_velocity_radps - t[3:] for e, t in zip(estimates, truth) if _claims_rotation(e)]
+    return np.sqrt(np.mean(np.square(err), axis=0)) if err else None
+
+
+def fraction_above(values: ArrayLike, threshold: float = CHI2_3DOF_99) -> float:
+    """Share of the finite ``values`` above ``threshold`` (default chi-square(3)'s 99 % point).
+
+    Parameters
+    ----------
+    values : (N,) array
+        E.g. :func:`velocity_nees_values`; NaN entries are left out.
+    threshold : float
+        Bound.
+
+    Returns
+    -------
+    float
+        In [0, 1]; NaN when no value is finite.
+    """
+    v = np.asarray(values, dtype=np.float64).ravel()
+    v = v[np.isfinite(v)]
+    return float(np.mean(v > threshold)) if v.size else math.nan
+
+
+__all__ += [
+    "CHI2_3DOF_99",
+    "velocity_nees_values",
+    "velocity_nees",
+    "rotation_nees",
+    "rotation_claim_fraction",
+    "claimed_rotation_rmse",
+    "fraction_above",
+]

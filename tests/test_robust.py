@@ -200,3 +200,35 @@ def test_same_seed_same_fit():
     np.testing.assert_array_equal(first.inliers, second.inliers)
     np.testing.assert_array_equal(first.covariance, second.covariance)
     assert first.sigma == second.sigma
+
+
+def test_weighted_fit_is_the_closed_form():
+    """With weights, the final least squares is (A^T W A)^-1 A^T W y over the inliers, and sigma
+    the weighted residual scale (exact to rounding); weights of one scale leave x unchanged."""
+    rng = np.random.default_rng(4)
+    k = 40
+    u = rng.standard_normal((k, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    x_true = np.array([1.0, -2.0, 0.5])
+    noise_std = rng.uniform(1e-3, 1e-2, k)
+    y = u @ x_true + noise_std * rng.standard_normal(k)
+    w = 1 / noise_std**2
+    fit = robust_linear_fit(u[:, None, :], y[:, None], np.random.default_rng(0), min_cells=3, dof_per_cell=1.0,
+                            threshold=0.05, weights=w)
+    a, yy, ww = u[fit.inliers], y[fit.inliers], w[fit.inliers]
+    normal = a.T @ (a * ww[:, None])
+    expected = np.linalg.solve(normal, a.T @ (ww * yy))
+    np.testing.assert_allclose(fit.x, expected, rtol=1e-10)
+    np.testing.assert_allclose(fit.normal_matrix, normal, rtol=1e-12)
+    sigma = np.sqrt(np.sum(ww * (yy - a @ expected) ** 2) / (a.shape[0] - 3))
+    assert fit.sigma == pytest.approx(sigma, rel=1e-10)
+    # Inverse-variance weights give a scale near 1 and a covariance that covers the error.
+    assert 0.5 < fit.sigma < 1.5
+    e = fit.x - x_true
+    assert e @ np.linalg.solve(fit.covariance, e) < 16.27  # chi^2(3) 99.9 %
+    scaled = robust_linear_fit(u[:, None, :], y[:, None], np.random.default_rng(0), min_cells=3, dof_per_cell=1.0,
+                               threshold=0.05, weights=7 * w)
+    np.testing.assert_allclose(scaled.x, fit.x, rtol=1e-10)
+    np.testing.assert_allclose(scaled.covariance, fit.covariance, rtol=1e-8)
+    plain = plain_linear_fit(u[:, None, :], y[:, None], dof_per_cell=1.0, weights=w)
+    np.testing.assert_allclose(plain.x, np.linalg.solve(u.T @ (u * w[:, None]), u.T @ (w * y)), rtol=1e-10)

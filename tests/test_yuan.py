@@ -16,7 +16,16 @@ from radar_odom import (
 )
 from radar_odom.egomotion.base import ESTIMATORS, EgoMotion, estimate, make_estimator
 from radar_odom.egomotion.translation import ambiguity_period_mps
+from radar_odom.egomotion.base import UNOBSERVED_VARIANCE
 from radar_odom.egomotion.yuan import YuanConfig, YuanEstimator
+from radar_odom.metrics import (
+    fraction_above,
+    rotation_claim_fraction,
+    rotation_nees,
+    velocity_nees,
+    velocity_nees_values,
+)
+from scipy.stats import chi2
 
 RADAR = RadarConfig()
 # One ambiguity period of the phase difference for the default groups (u1 - u0 = 192).
@@ -60,21 +69,23 @@ def test_case_a_accuracy(case_a):
 
 def test_covariance_is_data_driven_and_honest(case_a):
     est = YuanEstimator()
-    nees = []
-    for frame, motion in case_a:
-        r = est.process_frame(frame)
+    results = [est.process_frame(frame) for frame, _ in case_a]
+    truth = [np.concatenate([m.velocity_mps, m.angular_velocity_radps]) for _, m in case_a]
+    for r in results:
         cov = r.covariance
         np.testing.assert_allclose(cov, cov.T, atol=1e-18)
         assert np.all(np.linalg.eigvalsh(cov) > 0)
-        e = np.concatenate(_errors(r, motion))
-        nees.append(e @ np.linalg.solve(cov, e))
-    # Four trials cannot test a mean of 6 tightly; they can catch a covariance off by 10x.
-    assert 0.3 < np.mean(nees) < 40
+    # The mean of four consistent 3-dof NEES is chi^2(12) / 4: outside its 0.1 % - 99.9 % range
+    # (0.55 - 8.2) the covariance is off by a factor of about 2 or more.
+    lo, hi = chi2.ppf([0.001, 0.999], 12) / 4
+    assert lo < velocity_nees(results, truth) < hi
+    assert rotation_claim_fraction(results) == 1.0  # case A: 50 static targets, rotation observable
+    assert lo < rotation_nees(results, truth) < hi
     # Lower SNR -> larger claimed uncertainty, from the same scene.
     d = draw_case_a(np.random.default_rng(3), 50)
-    hi = est.process_frame(simulate_frame(d.scatterers, d.motion, RADAR, config=SimulationConfig(snr_db=20), rng=1))
-    lo = est.process_frame(simulate_frame(d.scatterers, d.motion, RADAR, config=SimulationConfig(snr_db=-15), rng=1))
-    assert np.all(lo.std[:3] > hi.std[:3])
+    hi_snr = est.process_frame(simulate_frame(d.scatterers, d.motion, RADAR, config=SimulationConfig(snr_db=20), rng=1))
+    lo_snr = est.process_frame(simulate_frame(d.scatterers, d.motion, RADAR, config=SimulationConfig(snr_db=-15), rng=1))
+    assert np.all(lo_snr.std[:3] > hi_snr.std[:3])
 
 
 def test_each_correction_matters(case_a):
@@ -108,7 +119,12 @@ def test_moving_targets_are_rejected():
     for frame, motion in frames:
         r = YuanEstimator().process_frame(frame)
         ev, ew = _errors(r, motion)
-        assert r.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS) and np.all(np.abs(ew) < 0.05), (ev, ew)
+        assert r.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev
+        # A claimed rotation is right within the bar; an unclaimed one is 0 and claims nothing.
+        if r.diagnostics["rotation_claimed"]:
+            assert np.all(np.abs(ew) < 0.05), ew
+        else:
+            assert np.all(r.angular_velocity_radps == 0) and np.all(np.diag(r.covariance)[3:] >= 1.0)
 
 
 def test_a_mover_aliased_onto_the_static_pattern_is_caught():
@@ -122,12 +138,18 @@ def test_a_mover_aliased_onto_the_static_pattern_is_caught():
     assert np.max(np.abs(_errors(loose, motion)[0])) > 2 * np.max(np.abs(ev))
 
 
-def test_conjugate_convention_gives_the_same_estimate(case_a):
-    frame, _ = case_a[2]
+def test_conjugate_convention_is_read_as_named(case_a):
+    """Conjugated samples (positive beat frequency) are read by the radar's ``beat_sign``: with it
+    the estimate is as accurate as from the default convention; read with the wrong sign, the
+    same samples give a velocity off by metres per second (the Doppler sign flips)."""
+    frame, motion = case_a[2]
     conj_radar = RadarConfig(**{**RADAR.__dict__, "beat_sign": 1})
     conj = Frame(np.conj(frame.cube), conj_radar, frame.array, frame.start_time_s, frame.truth)
-    a, b = YuanEstimator().process_frame(frame), YuanEstimator().process_frame(conj)
-    np.testing.assert_allclose(a.twist, b.twist, atol=1e-6)
+    right = YuanEstimator().process_frame(conj)
+    ev, ew = _errors(right, motion)
+    assert right.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS) and np.all(np.abs(ew) < 0.05), (ev, ew)
+    misread = YuanEstimator().process_frame(Frame(np.conj(frame.cube), RADAR, frame.array, frame.start_time_s))
+    assert not misread.valid or np.max(np.abs(misread.velocity_mps - motion.velocity_mps)) > 1.0
 
 
 def test_tdm_mimo_array():
@@ -148,7 +170,9 @@ def test_tdm_mimo_array():
     # Without the slot compensation the velocities differ by centimetres per second.
     np.testing.assert_allclose(tdm.velocity_mps, simultaneous.velocity_mps, atol=2e-3)
     ev, ew = _errors(tdm, d.motion)
-    assert np.all(np.abs(ev) < 0.1 * PERIOD_MPS) and np.all(np.abs(ew) < 0.1)  # a 4 x 4 aperture
+    assert np.all(np.abs(ev) < 0.1 * PERIOD_MPS)  # a 4 x 4 aperture
+    # Its rotation is weak: claimed, it must be right; else 0 with no claim.
+    assert np.all(np.abs(ew) < 0.1) if tdm.diagnostics["rotation_claimed"] else np.all(tdm.angular_velocity_radps == 0)
 
 
 def test_chirp_rate_updates(case_a):
@@ -242,7 +266,10 @@ def test_doppler_gate_keeps_consistent_phase_velocities(case_a):
     for frame, motion in case_a:
         result = YuanEstimator().process_frame(frame)
         assert result.diagnostics["velocity_source"] == "phase"
-        assert result.diagnostics["doppler_disagreement"] >= 0
+        # The Doppler-bin velocity agrees with the phase one within a tenth of a 64-chirp bin
+        # (1.52 m/s): the sub-bin interpolation's bias is a few cm/s.
+        bin_mps = frame.radar.velocity_resolution_mps(YuanConfig().group_length)
+        assert result.diagnostics["doppler_gap_mps"] < bin_mps / 10
 
 
 def test_doppler_gate_falls_back_to_the_doppler_velocity(case_a):
@@ -255,20 +282,91 @@ def test_doppler_gate_falls_back_to_the_doppler_velocity(case_a):
     bin_mps = frame.radar.velocity_resolution_mps(YuanConfig().group_length)
     err = strict.velocity_mps - motion.velocity_mps
     assert np.all(np.abs(err) < bin_mps / 10), err
-    assert np.all(np.abs(err) > 0)
+    # The Doppler-bin velocity is the coarser one, and its claimed covariance covers its error
+    # (chi^2(3) 99 % point).
+    assert np.max(np.abs(err)) > np.max(np.abs(phase.velocity_mps - motion.velocity_mps))
+    assert err @ np.linalg.solve(strict.covariance[:3, :3], err) < chi2.ppf(0.99, 3)
     assert np.trace(strict.covariance[:3, :3]) > 2 * np.trace(phase.covariance[:3, :3])
     with pytest.raises(Exception, match="max_doppler_disagreement"):
         YuanConfig(max_doppler_disagreement=-1.0)
 
 
 def test_an_implausible_rotation_is_reported_as_unobserved(case_a):
-    # A bound below the case-A rates (up to 0.26 rad/s) makes every fit "implausible":
-    # the velocity stays, the rotation claims nothing.
+    # A bound below the case-A rates (up to 0.26 rad/s) makes every fit "implausible": the
+    # rotation claims nothing and corrects nothing. The velocity then keeps the rotation term
+    # u . (omega x p_c) / 2, at most |p_c| |omega| / 2 = 1.3 mm/s here, and its covariance
+    # carries that term for a rate of rate_prior_std_radps.
     frame, motion = case_a[0]
     normal = YuanEstimator().process_frame(frame)
     capped = YuanEstimator(max_rate_radps=1e-6).process_frame(frame)
-    assert normal.diagnostics["rotation_observed"] and not capped.diagnostics["rotation_observed"]
-    np.testing.assert_array_equal(capped.velocity_mps, normal.velocity_mps)
+    assert normal.diagnostics["rotation_claimed"] and not capped.diagnostics["rotation_claimed"]
+    assert "implausible" in capped.diagnostics["rotation_claim"]
+    p_c = np.linalg.norm(frame.array.element_positions_m.mean(axis=0))
+    bound = p_c * np.linalg.norm(motion.angular_velocity_radps) / 2
+    assert np.max(np.abs(capped.velocity_mps - normal.velocity_mps)) < 1.5 * bound
     np.testing.assert_array_equal(capped.angular_velocity_radps, np.zeros(3))
-    assert np.all(np.diag(capped.covariance)[3:] >= 1e6)
+    np.testing.assert_array_equal(np.diag(capped.covariance)[3:], UNOBSERVED_VARIANCE)
     assert np.all(capped.covariance[:3, 3:] == 0)
+    wide = YuanEstimator(max_rate_radps=1e-6, rate_prior_std_radps=5.0).process_frame(frame)
+    assert np.trace(wide.covariance[:3, :3]) > np.trace(capped.covariance[:3, :3])
+
+
+def test_an_unsupported_rotation_is_declared_unobserved(case_a):
+    """A rate uncertainty bound no fit meets, or too few rotation inliers, leaves the rotation
+    unclaimed: value 0, variance UNOBSERVED_VARIANCE; the case-A fits themselves pass."""
+    frame, motion = case_a[1]
+    normal = YuanEstimator().process_frame(frame)
+    _, ew = _errors(normal, motion)
+    assert normal.diagnostics["rotation_claimed"] and np.all(np.abs(ew) < 0.05)
+    assert np.all(normal.std[3:] < YuanConfig().max_rate_std_radps)
+    for options, reason in (({"max_rate_std_radps": 1e-5}, "uncertainty"), ({"min_rotation_inliers": 500}, "inliers")):
+        r = YuanEstimator(**options).process_frame(frame)
+        assert r.valid and not r.diagnostics["rotation_claimed"] and reason in r.diagnostics["rotation_claim"]
+        np.testing.assert_array_equal(r.angular_velocity_radps, np.zeros(3))
+        assert np.all(np.diag(r.covariance)[3:] >= 1.0)
+        assert rotation_claim_fraction([r]) == 0.0 and rotation_nees([r], [np.zeros(6)]) is None
+    with pytest.raises(ConfigError, match="max_rate_std_radps"):
+        YuanConfig(max_rate_std_radps=0.0)
+
+
+def test_nees_metrics_by_hand():
+    cov = np.diag([4e-4, 1e-4, 1e-4, 1e-2, 1e-2, 1e-2])
+    e = np.array([0.02, 0.01, 0.0, 0.1, 0.0, 0.0])  # velocity NEES 1 + 1 + 0, rotation 1
+    good = EgoMotion(0.0, e[:3], e[3:], cov, 10, True, "m", {"rotation_claimed": True})
+    quiet = EgoMotion(0.0, 2 * e[:3], np.zeros(3), np.diag([4e-4, 1e-4, 1e-4, 1e6, 1e6, 1e6]), 10, True, "m")
+    bad = EgoMotion.invalid(0.0, 0, "none")
+    truth = np.zeros((3, 6))
+    np.testing.assert_allclose(velocity_nees_values([good, quiet, bad], truth), [2.0, 8.0, np.nan])
+    assert velocity_nees([good, quiet, bad], truth) == pytest.approx(5.0)
+    assert rotation_nees([good, quiet, bad], truth) == pytest.approx(1.0)  # quiet claims none
+    assert rotation_claim_fraction([good, quiet, bad]) == pytest.approx(0.5)
+    assert fraction_above([2.0, 8.0, np.nan], 5.0) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize(
+    "bad_omega, bad_var",
+    [
+        ((0.0, 0.0, 40.0), 1e-6),  # beyond any plausible rate, claimed precise
+        ((0.0, 0.0, 5.0), 1e2),  # a plausible value that the fit does not support (10 rad/s sigma)
+    ],
+)
+def test_an_unchecked_first_pass_rotation_does_not_correct_the_velocity(case_a, monkeypatch, bad_omega, bad_var):
+    """The second pass removes u . (omega x p_c) / 2 with the first pass's omega: a wrong or
+    unsupported omega must not reach the velocity. About p_c = (0, 6.8, 6.8) mm, 40 rad/s of
+    yaw would shift vx by 0.14 m/s and 5 rad/s by 17 mm/s, against a 5 mm/s bound."""
+    frame, motion = case_a[0]
+    real = YuanEstimator._rotation
+    calls = []
+
+    def wrong_first(self, *args):
+        omega, cov, sens, inliers = real(self, *args)
+        calls.append(1)
+        if len(calls) == 1:
+            return np.asarray(bad_omega), bad_var * np.eye(3), np.zeros((3, 3)), inliers
+        return omega, cov, sens, inliers
+
+    monkeypatch.setattr(YuanEstimator, "_rotation", wrong_first)
+    r = YuanEstimator(window="hann").process_frame(frame)
+    ev, _ = _errors(r, motion)
+    assert r.valid and len(calls) >= 2
+    assert np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev

@@ -38,15 +38,18 @@ class RobustFit:
     inliers: NDArray[np.bool_]
     """(k,) cells used in the final fit."""
     sigma: float
-    """Residual standard deviation per equation over the inliers."""
+    """Residual standard deviation per equation over the inliers (with weights, of the
+    weighted residuals ``sqrt(w_k) r_k``)."""
     residuals: NDArray[np.float64]
     """(k,) residual norm of every cell at the estimate."""
     normal_matrix: NDArray[np.float64]
-    """(p, p) ``A^T A`` over the inliers."""
+    """(p, p) ``A^T W A`` over the inliers (``A^T A`` without weights)."""
 
 
-def least_squares(a: NDArray[np.float64], y: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Least squares over stacked blocks: a (k, r, p), y (k, r) -> (x, A^T A).
+def least_squares(
+    a: NDArray[np.float64], y: NDArray[np.float64], weights: NDArray[np.float64] | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(Weighted) least squares over stacked blocks: a (k, r, p), y (k, r) -> (x, A^T W A).
 
     Parameters
     ----------
@@ -54,15 +57,21 @@ def least_squares(a: NDArray[np.float64], y: NDArray[np.float64]) -> tuple[NDArr
         Design blocks ``A_k``, one per cell (r equations each).
     y : (k, r) array
         Measurements ``y_k``.
+    weights : (k,) array, optional
+        Non-negative weight ``w_k`` of each cell's equations (e.g. its inverse variance);
+        default all 1.
 
     Returns
     -------
     x : (p,) array
-        Minimiser of ``sum_k |A_k x - y_k|^2`` (minimum-norm when rank-deficient).
+        Minimiser of ``sum_k w_k |A_k x - y_k|^2`` (minimum-norm when rank-deficient).
     normal : (p, p) array
-        ``A^T A`` of the stacked design.
+        ``A^T W A`` of the stacked design.
     """
     p = a.shape[-1]
+    if weights is not None:
+        root = np.sqrt(np.asarray(weights, dtype=np.float64))
+        a, y = a * root[:, None, None], y * root[:, None]
     flat_a = a.reshape(-1, p)
     normal = flat_a.T @ flat_a
     x = np.linalg.lstsq(flat_a, y.reshape(-1), rcond=None)[0]
@@ -85,6 +94,7 @@ def robust_linear_fit(
     threshold: float | None = None,
     n_hypotheses: int = 200,
     inlier_sigmas: float = 3.0,
+    weights: NDArray[np.float64] | None = None,
 ) -> RobustFit:
     """Fit ``A_k x = y_k`` robustly over cells.
 
@@ -108,12 +118,15 @@ def robust_linear_fit(
         Final inliers: residual norm below the chi quantile (with ``dof_per_cell`` degrees)
         of the same probability as ``inlier_sigmas`` standard deviations of one Gaussian, in
         units of a robust scale (the inliers' median residual over the chi median).
+    weights : (k,) array, optional
+        Weight of each cell in the least-squares steps (e.g. its inverse variance); the
+        hypotheses and inlier tests use the unweighted residuals. Default all 1.
 
     Returns
     -------
     RobustFit
-        Least-squares estimate over the final inliers, its covariance
-        ``sigma^2 (A^T A)^-1`` with ``sigma^2 = sum r^2 / (dof_per_cell n_in - p)``, the
+        (Weighted) least-squares estimate over the final inliers, its covariance
+        ``sigma^2 (A^T W A)^-1`` with ``sigma^2 = sum w r^2 / (dof_per_cell n_in - p)``, the
         inlier mask and every cell's residual norm.
 
     Raises
@@ -154,8 +167,9 @@ def robust_linear_fit(
     # of the inliers over the median of a chi distribution with dof_per_cell degrees).
     chi_median = float(np.sqrt(chi2.ppf(0.5, dof_per_cell)))
     cut = float(np.sqrt(chi2.ppf(chi2.cdf(inlier_sigmas**2, 1), dof_per_cell)))
+    w = np.ones(k) if weights is None else np.asarray(weights, dtype=np.float64)
     for _ in range(5):
-        x, _ = least_squares(a[inliers], y[inliers])
+        x, _ = least_squares(a[inliers], y[inliers], w[inliers])
         resid = _residual_norms(a, y, x)
         # Least median of squares assumes most cells are good: its scale is the median over
         # all cells (Rousseeuw), with the small-sample factor; the median of the current
@@ -169,10 +183,10 @@ def robust_linear_fit(
         if np.count_nonzero(new) <= min_cells or np.array_equal(new, inliers):
             break
         inliers = new
-    x, normal_in = least_squares(a[inliers], y[inliers])
+    x, normal_in = least_squares(a[inliers], y[inliers], w[inliers])
     resid = _residual_norms(a, y, x)
     n_in = int(np.count_nonzero(inliers))
-    sigma = float(np.sqrt(np.sum(resid[inliers] ** 2) / max(dof_per_cell * n_in - p, 1)))
+    sigma = float(np.sqrt(np.sum(w[inliers] * resid[inliers] ** 2) / max(dof_per_cell * n_in - p, 1)))
     try:
         cov = sigma**2 * np.linalg.inv(normal_in)
     except np.linalg.LinAlgError:
@@ -180,7 +194,13 @@ def robust_linear_fit(
     return RobustFit(x, cov, inliers, sigma, resid, normal_in)
 
 
-def plain_linear_fit(a: NDArray[np.float64], y: NDArray[np.float64], *, dof_per_cell: float) -> RobustFit:
+def plain_linear_fit(
+    a: NDArray[np.float64],
+    y: NDArray[np.float64],
+    *,
+    dof_per_cell: float,
+    weights: NDArray[np.float64] | None = None,
+) -> RobustFit:
     """Least squares over all cells (no outlier rejection), in the form of :class:`RobustFit`.
 
     Parameters
@@ -191,7 +211,9 @@ def plain_linear_fit(a: NDArray[np.float64], y: NDArray[np.float64], *, dof_per_
         Measurements.
     dof_per_cell : float
         Independent equations per cell, for the residual variance
-        ``sigma^2 = sum r^2 / (dof_per_cell k - p)``.
+        ``sigma^2 = sum w r^2 / (dof_per_cell k - p)``.
+    weights : (k,) array, optional
+        Weight of each cell (e.g. its inverse variance); default all 1.
 
     Returns
     -------
@@ -204,9 +226,10 @@ def plain_linear_fit(a: NDArray[np.float64], y: NDArray[np.float64], *, dof_per_
         If ``A^T A`` is singular (the cells do not determine the solution).
     """
     k, _, p = a.shape
-    x, normal = least_squares(a, y)
+    w = np.ones(k) if weights is None else np.asarray(weights, dtype=np.float64)
+    x, normal = least_squares(a, y, w)
     resid = _residual_norms(a, y, x)
-    sigma = float(np.sqrt(np.sum(resid**2) / max(dof_per_cell * k - p, 1)))
+    sigma = float(np.sqrt(np.sum(w * resid**2) / max(dof_per_cell * k - p, 1)))
     try:
         cov = sigma**2 * np.linalg.inv(normal)
     except np.linalg.LinAlgError:

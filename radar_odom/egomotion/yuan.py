@@ -28,6 +28,7 @@ from radar_odom.egomotion.base import UNOBSERVED_VARIANCE, EgoMotion, build_conf
 from radar_odom.egomotion.robust import RobustFit, plain_linear_fit, robust_linear_fit
 from radar_odom.egomotion.rotation import direction_rate_system, kabsch, skew
 from radar_odom.egomotion.translation import (
+    ambiguity_period_mps,
     combined_phase_difference,
     effective_directions,
     pattern_search_velocity,
@@ -154,6 +155,35 @@ class YuanConfig:
     :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE` (``diagnostics["rotation_observed"]
     = False``). 10 rad/s turns the line of sight by 0.04 rad between the default groups, far
     beyond road vehicles; None keeps every fit."""
+    doppler_bias_mps: float = 0.015
+    """Bias of one cell's sub-bin Doppler ``u . v`` that does not average out over cells [m/s]
+    (the interpolation bias of a 64-chirp group, a few cm/s at most), for the covariance of the
+    Doppler-bin velocity that a frame reports when the phase velocity fails the gate. Fitted
+    on scene1 frames (100-399, every 10th)."""
+    min_rotation_inliers: int = 8
+    """A frame claims a rotation only when at least this many cells back its direction-rate
+    fit (a few cells holding several scatterers can agree on a wrong rotation)."""
+    max_rate_std_radps: float | None = 0.05
+    """A frame claims a rotation only when the largest standard deviation of its rates, raised
+    to the upper 95 % confidence bound of a residual scale from ``2 n - 3`` degrees of freedom
+    (as :func:`_velocity_spread`), is at most this [rad/s]. Otherwise the rotation is declared
+    unobserved: 0 with :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE`
+    (``diagnostics["rotation_claimed"] = False``). None: no bound."""
+    rate_prior_std_radps: float = 0.5
+    """Rotation rate (1 sigma per axis) assumed when the frame claims none [rad/s]: the rotation
+    term ``u . (omega x p_c) / 2`` is then not removed and enters the velocity covariance with
+    this rate (a car's yaw rate rarely exceeds 0.5 rad/s)."""
+    cell_floor_mps: float = 3e-3
+    """Model error of one cell's phase-difference ``u . v`` beyond its thermal noise (cells
+    holding several scatterers, leakage of neighbours) [m/s]; with the thermal part from the
+    cell's SNR it sets the cell's relative weight (modelling errors dominate at 20 dB, so a
+    floor well above the thermal part keeps strong cells, often several scatterers, from
+    dominating)."""
+    common_error_mps: float = 2e-3
+    """Error shared by every cell's ``u . v`` (calibration, timing, a common bias of the
+    synthetic targets) [m/s]: it does not average out over cells and enters the velocity
+    covariance as ``G 1 1^T G^T common_error^2``, G the weighted fit's gain. Fitted on scene1
+    frames (100-399, every 10th), checked on scene2 and case A."""
     doppler_disagreement_floor_mps: float = 0.15
     """Phase and Doppler-bin velocities closer than this [m/s] always pass the gate above: the
     sub-bin Doppler of a 64-chirp group has a bias of a few cm/s that its covariance does not
@@ -162,7 +192,10 @@ class YuanConfig:
     """Seed of the random minimal sets (results are reproducible)."""
 
     def __post_init__(self) -> None:
-        for name in ("group_length", "min_detections", "max_detections", "angle_grid_points", "min_inliers"):
+        for name in (
+            "group_length", "min_detections", "max_detections", "angle_grid_points", "min_inliers",
+            "min_rotation_inliers",
+        ):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"YuanConfig.{name} must be a positive integer, got {value!r}")
@@ -180,6 +213,16 @@ class YuanConfig:
             isinstance(self.max_rate_radps, (int, float)) and self.max_rate_radps > 0
         ):
             raise ConfigError(f"YuanConfig.max_rate_radps must be a positive number or None, got {self.max_rate_radps!r}")
+        if self.max_rate_std_radps is not None and not (
+            isinstance(self.max_rate_std_radps, (int, float)) and self.max_rate_std_radps > 0
+        ):
+            raise ConfigError(
+                f"YuanConfig.max_rate_std_radps must be a positive number or None, got {self.max_rate_std_radps!r}"
+            )
+        for name in ("rate_prior_std_radps", "cell_floor_mps", "common_error_mps", "doppler_bias_mps"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not value >= 0:
+                raise ConfigError(f"YuanConfig.{name} must be a non-negative number, got {value!r}")
         if self.min_detections < 4:
             raise ConfigError(f"YuanConfig.min_detections must be at least 4, got {self.min_detections}")
         for name, choices in (
@@ -597,7 +640,8 @@ class YuanEstimator:
         With ``window="auto"`` the frame is estimated with a Hann window and, when that
         estimate's velocity uncertainty exceeds ``auto_window_max_std_mps`` (dense scenes,
         where the wider main lobes merge cells), also without a window; the estimate with
-        the smaller velocity covariance is returned (``diagnostics["window"]`` says which).
+        the smaller velocity fit covariance is returned (``diagnostics["window"]`` says which),
+        its covariance widened by the two estimates' disagreement (:func:`_with_disagreement`).
 
         Parameters
         ----------
@@ -638,9 +682,10 @@ class YuanEstimator:
         second = self._estimate(frame, replace(cfg, window="none"))
         if not second.valid:
             return first
-        if not first.valid or _velocity_spread(second) < _velocity_spread(first):
+        if not first.valid:
             return second
-        return first
+        chosen, other = (second, first) if _velocity_spread(second) < _velocity_spread(first) else (first, second)
+        return _with_disagreement(chosen, other)
 
     def _estimate(self, frame: Frame, cfg: YuanConfig) -> EgoMotion:
         """One estimate with a fixed window (``cfg.window`` is ``hann`` or ``none``)."""
@@ -670,6 +715,7 @@ class YuanEstimator:
         try:
             # 6a. Coarse velocity from the Doppler bins: fixes the integer cycles.
             coarse_fit = self._fit(u_eff[:, None, :], coarse[:, None], rng, 3, 1.0, cfg.coarse_threshold_mps)
+            u_eff_all = u_eff
             # 6b. Phase differences (Eq. 25), ambiguity resolved, fine velocity (Eq. 26-27).
             phase = combined_phase_difference(z0, z1)
             reference = u_eff @ coarse_fit.x if cfg.ambiguity == "fit" else coarse
@@ -683,50 +729,61 @@ class YuanEstimator:
             u, u_eff, dirs0, dirs1, phase = u[keep], u_eff[keep], dirs0[keep], dirs1[keep], phase[keep]
             fine, coarse, wavelengths, z0, z1 = fine[keep], coarse[keep], wavelengths[keep], z0[keep], z1[keep]
             rb0, rb1, ranges, m, n = rb0[keep], rb1[keep], ranges[keep], m[keep], n[keep]
-            omega = np.zeros(3)
-            for _ in range(2):  # translation and rotation, each corrected with the other
-                measured = fine - rotation_phase_term_mps(u, omega, centre)
-                vfit = self._fit(u_eff[:, None, :], measured[:, None], rng, 3, 1.0, cfg.fine_threshold_mps, 64)
-                if cfg.ambiguity == "fit":  # re-resolve the cycles with the fine fit
-                    fine = resolve_ambiguity(
-                        phase, u_eff @ vfit.x + rotation_phase_term_mps(u, omega, centre), radar, sep, wavelengths
-                    )
-                    measured = fine - rotation_phase_term_mps(u, omega, centre)
-                    vfit = self._fit(u_eff[:, None, :], measured[:, None], rng, 3, 1.0, cfg.fine_threshold_mps, 64)
+            weights = self._cell_weights(cells.snr_db[keep], z0.shape[1], radar, sep, wavelengths)
+            # Only a rotation the frame claims (checked, see _claims_rotation) corrects the
+            # velocity by u . (omega x p_c) / 2; an unclaimed one corrects nothing.
+            omega_corr = np.zeros(3)
+            for n_pass in range(2):  # translation and rotation, each corrected with the other
+                vfit, fine = self._phase_velocity(phase, fine, u, u_eff, centre, omega_corr, radar, sep,
+                                                  wavelengths, weights, rng)
                 velocity = vfit.x
-                if np.count_nonzero(vfit.inliers) < cfg.min_inliers:
-                    raise EstimationError(
-                        f"only {np.count_nonzero(vfit.inliers)} cells agree on the velocity, fewer than {cfg.min_inliers}"
-                    )
                 clock.lap("translation")
                 if cfg.solver == "pattern-search":
                     ratios = z1 / z0
                     ratios /= np.abs(ratios) + 1e-30
                     velocity, _ = pattern_search_velocity(
-                        ratios, u_eff, radar, sep, coarse_fit.x, rotation_phase_term_mps(u, omega, centre), wavelengths
+                        ratios, u_eff, radar, sep, coarse_fit.x, rotation_phase_term_mps(u, omega_corr, centre),
+                        wavelengths,
                     )
                     clock.lap("translation")
                 # 5. Rotation.
                 omega, omega_cov, omega_v, rot_inliers = self._rotation(
                     dirs0, dirs1, rb0 * radar.range_resolution_m, rb1 * radar.range_resolution_m,
-                    u, centre, velocity, omega, dt, rng, vfit.inliers,
+                    u, centre, velocity, omega_corr, dt, rng, vfit.inliers,
                 )
                 clock.lap("rotation")
+                claimed, claim_reason = self._claims_rotation(
+                    omega, omega_cov + omega_v @ vfit.covariance @ omega_v.T, rot_inliers
+                )
+                applied = omega_corr
+                omega_corr = omega if claimed else np.zeros(3)
+            if not claimed and np.any(applied != 0):  # the correction used is no longer claimed
+                vfit, fine = self._phase_velocity(phase, fine, u, u_eff, centre, np.zeros(3), radar, sep,
+                                                  wavelengths, weights, rng)
+                velocity = vfit.x
+                if cfg.solver == "pattern-search":
+                    velocity, _ = pattern_search_velocity(ratios, u_eff, radar, sep, coarse_fit.x, None, wavelengths)
+            # 7a. Velocity covariance: the weighted fit's (never below its per-cell model), plus
+            # the error common to all cells, plus the rotation term's uncertainty.
+            v_cov, v_to_omega = self._velocity_covariance(vfit, u, u_eff, centre, weights)
             # 6c. The phase-difference velocity must agree with the Doppler bins' (a frame-level
             # gate): in dense scenes a handful of cells can agree on a wrong velocity and claim
             # millimetres per second. Then the frame's velocity is the Doppler one (and its
             # covariance), and the rotation is fitted again with it.
             velocity_source = "phase"
-            v_cov, v_inliers, v_sigma = vfit.covariance, vfit.inliers, vfit.sigma
+            v_inliers, v_sigma = vfit.inliers, vfit.sigma
             gap = velocity - coarse_fit.x
-            gap_m2 = float(gap @ np.linalg.solve(coarse_fit.covariance + vfit.covariance, gap))
+            fit_cov = vfit.covariance  # the fit's own (the gate and the window choice use it)
+            gap_m2 = float(gap @ np.linalg.solve(coarse_fit.covariance + fit_cov, gap))
             if (
                 cfg.max_doppler_disagreement is not None
                 and gap_m2 > cfg.max_doppler_disagreement
                 and float(np.linalg.norm(gap)) > cfg.doppler_disagreement_floor_mps
             ):
                 velocity_source = "doppler"
-                velocity, v_cov, v_sigma = coarse_fit.x, coarse_fit.covariance, coarse_fit.sigma
+                velocity, v_sigma, fit_cov = coarse_fit.x, coarse_fit.sigma, coarse_fit.covariance
+                v_cov = self._doppler_covariance(coarse_fit, u_eff_all)
+                v_to_omega = np.zeros((3, 3))
                 v_inliers = coarse_fit.inliers[keep]
                 if np.count_nonzero(v_inliers) < cfg.min_inliers:
                     raise EstimationError(
@@ -737,23 +794,27 @@ class YuanEstimator:
                     dirs0, dirs1, rb0 * radar.range_resolution_m, rb1 * radar.range_resolution_m,
                     u, centre, velocity, np.zeros(3), dt, rng, v_inliers,
                 )
+                claimed, claim_reason = self._claims_rotation(
+                    omega, omega_cov + omega_v @ v_cov @ omega_v.T, rot_inliers
+                )
         except EstimationError as exc:
             return EgoMotion.invalid(t_mid, int(m.size), str(exc), self.name)
 
-        # 7. Covariance: translation from its residuals; rotation from its own residuals plus
-        # what the velocity's uncertainty propagates into it.
+        # 7b. Joint covariance. The velocity error dv and the rotation error dw are coupled:
+        # dv = dv_fit + J dw (the rotation term removed from every cell, J = v_to_omega) and
+        # dw = dw_fit + S dv (the direction rates depend on v, S = omega_v), so
+        # [[I, -J], [-S, I]] [dv; dw] = [dv_fit; dw_fit] with independent right-hand sides.
+        # A frame that claims no rotation reports 0 and UNOBSERVED_VARIANCE, and its velocity
+        # carries the uncorrected rotation term of a rate of rate_prior_std_radps.
         cov = np.zeros((6, 6))
-        cov[:3, :3] = v_cov
-        cov[3:, 3:] = omega_cov + omega_v @ v_cov @ omega_v.T
-        cov[3:, :3] = omega_v @ v_cov
-        cov[:3, 3:] = cov[3:, :3].T
-        # 8. A rotation beyond max_rate_radps is a failed fit (few cells, wrong inliers), not a
-        # motion: the frame keeps its velocity and claims nothing about the rotation.
-        rotation_observed = cfg.max_rate_radps is None or float(np.max(np.abs(omega))) <= cfg.max_rate_radps
-        if not rotation_observed:
+        if claimed:
+            k_mat = np.block([[np.eye(3), -v_to_omega], [-omega_v, np.eye(3)]])
+            k_inv = np.linalg.inv(k_mat)
+            cov = k_inv @ np.block([[v_cov, np.zeros((3, 3))], [np.zeros((3, 3)), omega_cov]]) @ k_inv.T
+            cov = (cov + cov.T) / 2
+        else:
             omega = np.zeros(3)
-            cov[3:, :] = 0.0
-            cov[:, 3:] = 0.0
+            cov[:3, :3] = v_cov + cfg.rate_prior_std_radps**2 * v_to_omega @ v_to_omega.T
             cov[3:, 3:] = UNOBSERVED_VARIANCE * np.eye(3)
         self.last_cells = CellMeasurements(
             m, n, ranges, dirs0, dirs1, coarse, fine, v_inliers, rot_inliers
@@ -763,8 +824,12 @@ class YuanEstimator:
             "rotation_inliers": int(np.count_nonzero(rot_inliers)),
             "velocity_sigma_mps": v_sigma,
             "velocity_source": velocity_source,
-            "rotation_observed": rotation_observed,
+            "rotation_observed": claimed,
+            "rotation_claimed": claimed,
+            "rotation_claim": claim_reason,
             "doppler_disagreement": gap_m2,
+            "doppler_gap_mps": float(np.linalg.norm(gap)),
+            "fit_velocity_covariance": fit_cov,
             "groups": (u0, u1),
             "stage_seconds": clock.seconds,
             "window": cfg.window,
@@ -821,14 +886,118 @@ class YuanEstimator:
         dof: float,
         threshold: float | None,
         hypotheses: int = 200,
+        weights: NDArray[np.float64] | None = None,
     ) -> RobustFit:
         if a.shape[0] <= min_cells:
             raise EstimationError(f"{a.shape[0]} cells cannot determine the fit")
         if self.config.robust:
             return robust_linear_fit(
-                a, y, rng, min_cells=min_cells, dof_per_cell=dof, threshold=threshold, n_hypotheses=hypotheses
+                a, y, rng, min_cells=min_cells, dof_per_cell=dof, threshold=threshold, n_hypotheses=hypotheses,
+                weights=weights,
             )
-        return plain_linear_fit(a, y, dof_per_cell=dof)
+        return plain_linear_fit(a, y, dof_per_cell=dof, weights=weights)
+
+    def _cell_weights(
+        self, snr_db: NDArray[np.float64], n_channels: int, radar: RadarConfig, sep: int,
+        wavelengths: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """Relative weight of each cell's phase-difference ``u . v``, in (0, 1], (k,).
+
+        Thermal part: the phase of ``sum_p Z_p(u1) conj(Z_p(u0))`` over n channels at a
+        per-channel SNR has variance ``1 / (n SNR)`` [rad^2], times (period / 2 pi)^2 in
+        (m/s)^2 (Eq. 26); plus the per-cell model error ``cell_floor_mps``; the weight is
+        ``floor^2 / (thermal + floor^2)`` (the fit's residuals set the overall scale).
+        """
+        period = ambiguity_period_mps(radar, sep, wavelengths)
+        snr = 10 ** (np.asarray(snr_db, dtype=np.float64) / 10)
+        thermal = (period / (2 * np.pi)) ** 2 / (n_channels * np.maximum(snr, 1.0))
+        return self.config.cell_floor_mps**2 / (thermal + self.config.cell_floor_mps**2)
+
+    def _phase_velocity(
+        self, phase: NDArray[np.float64], fine: NDArray[np.float64], u: NDArray[np.float64],
+        u_eff: NDArray[np.float64], centre: NDArray[np.float64], omega: NDArray[np.float64],
+        radar: RadarConfig, sep: int, wavelengths: NDArray[np.float64], weights: NDArray[np.float64],
+        rng: np.random.Generator,
+    ) -> tuple[RobustFit, NDArray[np.float64]]:
+        """Weighted robust fit of v to the cells' ``u . v`` with the rotation term of ``omega``
+        removed (Eq. 26-27), the cycles re-resolved with a first fit; (fit, fine values)."""
+        cfg = self.config
+        offset = rotation_phase_term_mps(u, omega, centre)
+        vfit = self._fit(u_eff[:, None, :], (fine - offset)[:, None], rng, 3, 1.0, cfg.fine_threshold_mps, 64, weights)
+        if cfg.ambiguity == "fit":  # re-resolve the cycles with the fine fit
+            fine = resolve_ambiguity(phase, u_eff @ vfit.x + offset, radar, sep, wavelengths)
+            vfit = self._fit(
+                u_eff[:, None, :], (fine - offset)[:, None], rng, 3, 1.0, cfg.fine_threshold_mps, 64, weights
+            )
+        if np.count_nonzero(vfit.inliers) < cfg.min_inliers:
+            raise EstimationError(
+                f"only {np.count_nonzero(vfit.inliers)} cells agree on the velocity, fewer than {cfg.min_inliers}"
+            )
+        return vfit, fine
+
+    def _velocity_covariance(
+        self, vfit: RobustFit, u: NDArray[np.float64], u_eff: NDArray[np.float64], centre: NDArray[np.float64],
+        weights: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Velocity covariance of the weighted phase fit and ``J = dv / d omega`` of its rotation term.
+
+        ``sigma^2 (A^T W A)^-1`` with W the cells' relative weights (:meth:`_cell_weights`) and
+        sigma^2 the inliers' weighted residual variance raised to its upper 95 % confidence
+        bound from ``n - 3`` degrees of freedom (a few cells can show a small scatter by
+        chance, and the inlier cut trims the tails), plus ``common_error^2 G 1 1^T G^T``
+        (G = (A^T W A)^-1 A^T W over the inliers). The rotation term removed from cell k is
+        ``omega . (p_c x u_k) / 2``, so ``J = -G B`` with rows ``B_k = (p_c x u_k) / 2``.
+        """
+        from scipy.stats import chi2
+
+        inl = vfit.inliers
+        a, w = u_eff[inl], weights[inl]
+        info_inv = np.linalg.inv(vfit.normal_matrix)
+        gain = info_inv @ (a * w[:, None]).T  # (3, n) G
+        dof = max(a.shape[0] - 3, 1)
+        cov = vfit.covariance * dof / chi2.ppf(0.05, dof)
+        common = gain @ np.ones(a.shape[0])
+        cov = cov + self.config.common_error_mps**2 * np.outer(common, common)
+        b = np.cross(centre[None, :], u[inl]) / 2
+        return cov, -gain @ b
+
+    def _doppler_covariance(self, fit: RobustFit, u_eff: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Covariance of the Doppler-bin velocity: the fit's, raised to its upper 95 % bound as
+        in :meth:`_velocity_covariance`, plus ``doppler_bias^2 n (A^T A)^-1`` over the n
+        inliers: the sub-bin bias depends on where each peak falls in its bin, the same for
+        every cell of similar Doppler, so it does not average out over cells (it is counted
+        as if the n cells were one)."""
+        from scipy.stats import chi2
+
+        a = u_eff[fit.inliers]
+        dof = max(a.shape[0] - 3, 1)
+        correlated = self.config.doppler_bias_mps**2 * a.shape[0] * np.linalg.inv(fit.normal_matrix)
+        return fit.covariance * dof / chi2.ppf(0.05, dof) + correlated
+
+    def _claims_rotation(
+        self, omega: NDArray[np.float64], omega_cov: NDArray[np.float64], inliers: NDArray[np.bool_]
+    ) -> tuple[bool, str]:
+        """Whether the frame may claim its fitted rotation, and why (not)."""
+        cfg = self.config
+        n_in = int(np.count_nonzero(inliers))
+        if cfg.rotation == "kabsch":
+            n_min = 3
+        else:
+            n_min = cfg.min_rotation_inliers
+        if n_in < n_min:
+            return False, f"{n_in} rotation inliers, fewer than {n_min}"
+        if not np.all(np.isfinite(omega)) or not np.all(np.isfinite(omega_cov)):
+            return False, "non-finite rotation fit"
+        if cfg.max_rate_radps is not None and float(np.max(np.abs(omega))) > cfg.max_rate_radps:
+            return False, f"implausible rate {float(np.max(np.abs(omega))):.1f} rad/s"
+        if cfg.max_rate_std_radps is not None:
+            from scipy.stats import chi2
+
+            dof = max(2 * n_in - 3, 1)
+            std = float(np.sqrt(max(np.max(np.linalg.eigvalsh(omega_cov)), 0.0) * dof / chi2.ppf(0.05, dof)))
+            if std > cfg.max_rate_std_radps:
+                return False, f"rate uncertainty {std:.3f} rad/s above {cfg.max_rate_std_radps}"
+        return True, "claimed"
 
     def _rotation(
         self,
@@ -873,8 +1042,29 @@ class YuanEstimator:
         return fit.x, fit.covariance, sens, inliers
 
 
+def _with_disagreement(chosen: EgoMotion, other: EgoMotion) -> EgoMotion:
+    """``chosen`` with the disagreement of ``other`` (the same frame through the other window)
+    added to its velocity covariance.
+
+    Picking the estimate whose fit claims the smaller spread favours covariances that are
+    small by chance. Two estimates of the same velocity differ by d = v_c - v_o; half of
+    ``d d^T`` is added to the chosen covariance (the spread of two draws about their mean),
+    which leaves agreeing pairs nearly unchanged and inflates those whose windows disagree.
+    """
+    d = chosen.velocity_mps - other.velocity_mps
+    cov = np.array(chosen.covariance)
+    cov[:3, :3] += np.outer(d, d) / 2
+    return EgoMotion(
+        chosen.time_s, chosen.velocity_mps, chosen.angular_velocity_radps, cov, chosen.n_detections, True,
+        chosen.method, {**chosen.diagnostics, "window_disagreement_mps": d},
+    )
+
+
 def _velocity_spread(result: EgoMotion) -> float:
-    """Upper 95 % confidence bound of sqrt(trace) of the velocity covariance (inf when invalid).
+    """Upper 95 % confidence bound of sqrt(trace) of the velocity fit's covariance (inf when invalid).
+
+    The fit's own covariance (``diagnostics["fit_velocity_covariance"]``, residual scatter
+    only), not the reported one, which adds errors common to all cells.
 
     The covariance scales with a residual variance estimated from ``n - 3`` degrees of
     freedom; a fit of few cells can claim a small one by chance, so results are compared by
@@ -885,7 +1075,8 @@ def _velocity_spread(result: EgoMotion) -> float:
     from scipy.stats import chi2
 
     dof = max(int(result.diagnostics.get("velocity_inliers", 4)) - 3, 1)
-    return float(np.sqrt(np.trace(result.covariance[:3, :3]) * dof / chi2.ppf(0.05, dof)))
+    cov = np.asarray(result.diagnostics.get("fit_velocity_covariance", result.covariance[:3, :3]))
+    return float(np.sqrt(np.trace(cov) * dof / chi2.ppf(0.05, dof)))
 
 
 def _beam_fit(
