@@ -3,6 +3,7 @@
     python evaluation/realistic_checks.py gates
     python evaluation/realistic_checks.py covariance
     python evaluation/realistic_checks.py calibration RUN_DIR
+    python evaluation/realistic_checks.py consistency [--frames 100:400:10] [--seed 0] [--trials 12]
 
 ``gates``: `yuan` (and `yuan-pattern-search`) with and without the frame gates
 (``max_doppler_disagreement``, ``max_rate_radps``) on case A trials 0-29 and case B at 60 %
@@ -12,6 +13,11 @@ movers, trials 0-7 (how many estimates differ), and the velocity RMSE on scene1 
 squared Mahalanobis velocity error (chi^2(3) median 2.37) by the number of inlier cells.
 ``calibration``: from the ``estimates/*.json`` of a ``radar-odom evaluate`` run, per scene
 and method, percentiles of |error| / sigma of vx, vy, vz.
+``consistency``: `yuan` on the frames ``--frames`` (start:stop:step) of scene1 and scene2 (noise
+seed ``--seed``) and on case A trials 0 to ``--trials - 1`` (Monte Carlo seed ``--seed``): mean
+3-dof velocity NEES (3 when consistent), share of frames above chi^2(3)'s 99 % point 11.34,
+share of frames that claim their rotation, RMS rotation-rate error on those, and APE vx, vy,
+vz with `kellner`'s on the same scene frames.
 
 Writes ``evaluation/results/realistic_checks_<part>.md`` and prints the same text.
 """
@@ -140,10 +146,81 @@ def calibration(run: Path) -> list[str]:
     return lines
 
 
+def consistency(frames: range, seed: int, trials: int) -> list[str]:
+    """Velocity NEES, rotation claims and APE of `yuan` (and `kellner`) on scene frames and case A."""
+    from radar_odom.metrics import (
+        claimed_rotation_rmse,
+        fraction_above,
+        rotation_claim_fraction,
+        rotation_nees,
+        velocity_ape,
+        velocity_nees,
+        velocity_nees_values,
+    )
+    from radar_odom.montecarlo import CASES, TrialSpec, simulate_trial
+    from radar_odom.scenes import DriveConfig, open_drive
+
+    def fmt(x, spec=".3f"):
+        return "-" if x is None or not np.isfinite(x) else format(x, spec)
+
+    lines = [
+        f"`yuan`: scene frames {frames.start}:{frames.stop}:{frames.step} (noise seed {seed}); case A trials "
+        f"0-{trials - 1} (seed {seed}). NEES: 3-dof velocity, 3 when consistent; > 11.34: share above "
+        "chi^2(3)'s 99 % point (1 % when consistent).",
+        "",
+        "| data | valid | velocity NEES | > 11.34 | rotation claimed | rate RMS wx, wy, wz on claiming "
+        "[rad/s] | rotation NEES | APE vx, vy, vz [m/s] | kellner APE vx, vy, vz |",
+        "|---|---:|---:|---:|---:|---|---:|---|---|",
+    ]
+    runs = []
+    for scene in ("scene1", "scene2"):
+        drive = open_drive(scene, DriveConfig(seed=seed))
+        runs.append((scene, [drive.frame(k) for k in frames]))
+    case = CASES["A"]
+    runs.append((
+        "case A",
+        [simulate_trial(TrialSpec(seed, 0, k, case.points[0], case.radar, ("yuan",)))[0] for k in range(trials)],
+    ))
+    for label, data in runs:
+        truth = np.array([_truth(f) for f in data])
+        results = [make_estimator("yuan").process_frame(f) for f in data]
+        nees_values = velocity_nees_values(results, truth)
+        ape = velocity_ape(results, truth)
+        rates = claimed_rotation_rmse(results, truth)
+        row = [
+            label,
+            f"{ape.n_valid} of {ape.n_frames}",
+            fmt(velocity_nees(results, truth), ".2f"),
+            fmt(fraction_above(nees_values), ".2f"),
+            fmt(rotation_claim_fraction(results), ".2f"),
+            "-" if rates is None else ", ".join(f"{x:.3f}" for x in rates),
+            fmt(rotation_nees(results, truth), ".2f"),
+            ", ".join(f"{ape[a]:.4f}" for a in ("vx", "vy", "vz")),
+        ]
+        if label.startswith("scene"):
+            kellner = velocity_ape([make_estimator("kellner").process_frame(f) for f in data], truth)
+            row.append(", ".join(f"{kellner[a]:.4f}" for a in ("vx", "vy", "vz")))
+        else:
+            row.append("-")
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def _frame_range(text: str) -> range:
+    try:
+        start, stop, step = (int(x) for x in text.split(":"))
+        return range(start, stop, step)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected start:stop:step, got {text!r}") from None
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("part", choices=("gates", "covariance", "calibration"))
+    p.add_argument("part", choices=("gates", "covariance", "calibration", "consistency"))
     p.add_argument("run", nargs="?", type=Path, help="output folder of radar-odom evaluate (calibration)")
+    p.add_argument("--frames", type=_frame_range, default=range(100, 400, 10), help="consistency: start:stop:step")
+    p.add_argument("--seed", type=int, default=0, help="consistency: noise seed of the scenes and case A")
+    p.add_argument("--trials", type=int, default=12, help="consistency: case A trials")
     args = p.parse_args()
     if args.part == "calibration":
         if args.run is None or not (args.run / "estimates").is_dir():
@@ -151,6 +228,13 @@ def main() -> int:
         lines = [f"`python evaluation/realistic_checks.py calibration {args.run}`", ""] + calibration(
             args.run
         )
+    elif args.part == "consistency":
+        f = args.frames
+        lines = [
+            f"`python evaluation/realistic_checks.py consistency --frames {f.start}:{f.stop}:{f.step} "
+            f"--seed {args.seed} --trials {args.trials}`",
+            "",
+        ] + consistency(args.frames, args.seed, args.trials)
     else:
         lines = [f"`python evaluation/realistic_checks.py {args.part}`", ""] + globals()[args.part]()
     write_result(f"realistic_checks_{args.part}.md", "\n".join(lines) + "\n")
