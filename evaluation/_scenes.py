@@ -67,7 +67,7 @@ def rows_for(args: argparse.Namespace, scene: str) -> tuple[list[dict[str, Any]]
             result = evaluate(config, executor, progress=True)
         folder = RUNS / scene
         folder.parent.mkdir(parents=True, exist_ok=True)
-        write_outputs(result, folder)
+        write_outputs(result, folder, overwrite=True)  # a rerun replaces the scene's run whole
         rows = result.rows
     rows = [r for r in rows if r["scene"] == scene]
     if not rows:

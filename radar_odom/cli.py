@@ -12,7 +12,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 __all__ = ["main", "build_parser"]
 
@@ -173,10 +174,13 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    import logging
+
     from radar_odom.evaluate import DEFAULT_METHODS, EvaluationConfig, evaluate
     from radar_odom.executor import make_executor
     from radar_odom.report import format_tables, write_outputs
 
+    _check_evaluate_out(args.out, args.overwrite)  # before the long run, not after it
     scenes = list(args.scene or []) + list(args.radarscenes or [])
     config = EvaluationConfig(
         scenes=tuple(scenes or ("scene1", "scene2")),
@@ -188,11 +192,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         chunk_frames=args.chunk_frames,
     )
     executor = make_executor(args.workers, args.dask_workers, args.scheduler)
+    # The cache's lines: "chunk cache DIR: reused N of M chunks" (INFO), unusable entries (WARNING).
+    level = logging.WARNING if args.quiet or args.cache is None else logging.INFO
     try:
-        result = evaluate(config, executor, progress=not args.quiet, cache_dir=args.cache)
+        with _log_lines_to_stderr("radar_odom.evaluate", level), _log_lines_to_stderr("radar_odom.cache", level):
+            result = evaluate(config, executor, progress=not args.quiet, cache_dir=args.cache)
     finally:
         executor.close()
-    paths = write_outputs(result, args.out, figures=not args.no_figures)
+    paths = write_outputs(result, args.out, figures=not args.no_figures, overwrite=args.overwrite)
     print(format_tables(result).rstrip())
     print()
     n_frames = sum(s.stop - s.start for s in result.scenes)
@@ -203,6 +210,40 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     figures = "" if args.no_figures else ", figures"
     print(f"wrote {len(paths)} files to {args.out}: results.json, report.md{figures}, trajectories (TUM)")
     return 0
+
+
+def _check_evaluate_out(out: str, overwrite: bool) -> None:
+    """Refuse a non-empty ``--out`` folder unless ``--overwrite`` (which replaces it whole)."""
+    from pathlib import Path
+
+    from radar_odom.errors import ConfigError
+
+    folder = Path(out).expanduser()
+    if not overwrite and folder.is_dir() and any(folder.iterdir()):
+        raise ConfigError(
+            f"--out {out} is not empty (files of an earlier run); expected a new or empty folder, "
+            "or --overwrite to replace it whole"
+        )
+
+
+@contextmanager
+def _log_lines_to_stderr(name: str, level: int) -> Iterator[None]:
+    """Show the log records of logger ``name`` from ``level`` up on stderr while the block runs."""
+    import logging
+
+    logger = logging.getLogger(name)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("radar-odom evaluate: %(message)s"))
+    handler.setLevel(level)
+    previous = logger.level
+    logger.addHandler(handler)
+    if logger.getEffectiveLevel() > level:
+        logger.setLevel(level)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(previous)
 
 
 def _png_file(text: str) -> str:
@@ -329,7 +370,18 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     ev.add_argument("--methods", type=_name_list, default=None, help="comma-separated estimators (default all four)")
     ev.add_argument("--fusion", type=_name_list, default=None, help="comma-separated fusion back ends (default all five)")
     ev.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
-    ev.add_argument("--out", type=_output_folder, default="results", help="output folder (default results/)")
+    ev.add_argument(
+        "--out",
+        type=_output_folder,
+        default="results",
+        help="output folder (default results/); must be new or empty unless --overwrite",
+    )
+    ev.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a non-empty --out folder whole (every file of the earlier run goes; the new set is "
+        "written beside it and swapped in only when complete)",
+    )
     _add_executor_options(ev)
     ev.add_argument(
         "--chunk-frames", type=_positive_int, default=40, help="frames per job (default 40; part of the experiment)"

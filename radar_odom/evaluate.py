@@ -514,30 +514,47 @@ def _chunk_key(job: ChunkJob, digest: str) -> str:
 def _cached_chunks(
     jobs: list[ChunkJob], executor: Executor, progress: bool, cache_dir: str | os.PathLike[str] | None
 ) -> list[ChunkResult]:
-    """Run the chunk jobs, reusing (and storing) their results in ``cache_dir`` when given."""
-    import pickle
+    """Run the chunk jobs, reusing (and storing) their results in ``cache_dir`` when given.
+
+    The entries are data, never code (:mod:`radar_odom.cache`: ``.npz`` arrays and JSON,
+    read without pickle); a damaged or foreign entry is logged as a warning and recomputed.
+    Logs ``chunk cache DIR: reused N of M chunks ...`` at INFO level
+    (``logging.getLogger("radar_odom.evaluate")``).
+
+    Raises
+    ------
+    ConfigError
+        If ``cache_dir`` names an existing file.
+    OutputError
+        If the folder cannot be created or an entry cannot be written.
+    """
+    import logging
+
+    from radar_odom.cache import ChunkCache
 
     if cache_dir is None:
         return executor.map(run_chunk, jobs, progress=progress, desc="frames (chunks)")
-    folder = Path(cache_dir)
-    folder.mkdir(parents=True, exist_ok=True)
     from radar_odom.montecarlo import source_digest
 
-    digest = source_digest(exclude=_NOT_IN_CHUNKS)
-    paths = [folder / f"chunk-{_chunk_key(j, digest)}.pkl" for j in jobs]
-    results: list[ChunkResult | None] = [None] * len(jobs)
-    for i, path in enumerate(paths):
-        if path.is_file():
-            with path.open("rb") as fh:
-                results[i] = pickle.load(fh)
+    cache = ChunkCache(cache_dir, source_digest(exclude=_NOT_IN_CHUNKS))
+    keys = [_chunk_key(j, cache.digest) for j in jobs]
+    results: list[ChunkResult | None] = [
+        cache.load(key, job.methods, job.stop - job.start) for key, job in zip(keys, jobs)
+    ]
     todo = [i for i, r in enumerate(results) if r is None]
     fresh = executor.map(run_chunk, [jobs[i] for i in todo], progress=progress, desc="frames (chunks)")
     for i, result in zip(todo, fresh):
-        tmp = paths[i].with_suffix(".tmp")
-        with tmp.open("wb") as fh:
-            pickle.dump(result, fh)
-        tmp.replace(paths[i])
+        cache.store(keys[i], result)
         results[i] = result
+    stats = cache.stats
+    logging.getLogger(__name__).info(
+        "chunk cache %s: reused %d of %d chunks (%d missing, %d unusable, recomputed)",
+        cache.folder,
+        stats.reused,
+        stats.total,
+        stats.missing,
+        stats.rejected,
+    )
     return results  # type: ignore[return-value]
 
 

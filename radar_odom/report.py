@@ -22,11 +22,11 @@ paper's published numbers (:data:`PAPER_TABLES`, reference data quoted from the 
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import platform
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -242,41 +242,172 @@ def _estimates_json(run: MethodRun) -> list[dict[str, Any]]:
 
 
 def write_outputs(
-    result: EvaluationResult, out_dir: str | os.PathLike[str], figures: bool = True
+    result: EvaluationResult, out_dir: str | os.PathLike[str], figures: bool = True, overwrite: bool = False
 ) -> list[Path]:
-    """Write the output folder (see the module notes); returns the paths written.
+    """Write the output folder (see the module notes) as a whole; returns the paths written.
+
+    Every file goes first into a staging folder beside the target (same parent, hidden name
+    ``.<name>.staging-<random>``); only when all of them are written is the staging folder
+    moved into place: an existing target is renamed aside (``.<name>.replaced-<random>``),
+    the staging folder renamed to the target, and the old folder removed. So the target
+    always holds the files of exactly one run: never a mix of two runs, never a partial
+    set. On any failure (a write error, an exception of a writer, an interrupt) the staging
+    folder is removed and an existing target is left as it was.
 
     Parameters
     ----------
     result : EvaluationResult
     out_dir : path
-        Created if missing (its parent must exist); files of an earlier run are overwritten.
+        The output folder; its parent must exist. A missing or empty folder is created or
+        filled; a folder that holds anything is replaced whole with ``overwrite=True`` and
+        refused otherwise.
     figures : bool
         Also draw the PNG figures (matplotlib Figure objects on the Agg canvas: the caller's
         pyplot backend is left alone).
+    overwrite : bool
+        Replace a non-empty ``out_dir`` whole (every file of the earlier run goes).
 
     Returns
     -------
     list of Path
+        The files written, under ``out_dir``.
+
+    Raises
+    ------
+    ConfigError
+        If the parent of ``out_dir`` does not exist, ``out_dir`` is a file, or it is a
+        non-empty folder and ``overwrite`` is False (nothing is written then).
+    OutputError
+        If a file cannot be written or the folder cannot be moved into place (the message
+        names the folder; an existing one is left as it was).
+
+    Notes
+    -----
+    A process killed outright (``SIGKILL``, power loss) cannot clean up: it may leave a
+    hidden ``.<name>.staging-*`` folder beside the target (incomplete by its name, never
+    taken for a result, safe to delete), and, if killed exactly between the two renames,
+    the previous run under ``.<name>.replaced-*`` with no folder under the target name.
     """
     out = Path(out_dir)
+    _check_output_folder(out, overwrite)
+    with _staged_folder(out, overwrite) as stage:
+        written = _write_into(result, stage, figures)
+    return [out / p.relative_to(stage) for p in written]
+
+
+_STAGING = "staging"
+"""Middle part of the name of a folder being written: ``.<name>.staging-<random>``."""
+_REPLACED = "replaced"
+"""Middle part of the name of a replaced folder before its removal: ``.<name>.replaced-<random>``."""
+
+
+def _check_output_folder(out: Path, overwrite: bool) -> None:
+    """Refuse a target that cannot take a new run (see :func:`write_outputs`)."""
     if not out.parent.is_dir():
         raise ConfigError(f"output folder {out}: its parent {out.parent} does not exist")
-    out.mkdir(exist_ok=True)
-    written = []
-    path = out / "results.json"
-    path.write_text(json.dumps(result.rows, indent=1) + "\n")
-    written.append(path)
-    path = out / "settings.json"
-    path.write_text(json.dumps(_settings(result), indent=1) + "\n")
-    written.append(path)
-    (out / "estimates").mkdir(exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"output folder {out}: it is a file, expected a folder")
+    if not overwrite and out.is_dir() and any(out.iterdir()):
+        raise ConfigError(
+            f"output folder {out} is not empty (files of an earlier run); expected a new or empty "
+            "folder, or overwrite=True (radar-odom evaluate --overwrite) to replace it whole"
+        )
+
+
+@contextmanager
+def _staged_folder(out: Path, overwrite: bool) -> Iterator[Path]:
+    """A new hidden folder beside ``out`` to write into, moved onto ``out`` when the block succeeds.
+
+    Raises
+    ------
+    ConfigError
+        If, by the end of the block, ``out`` has been filled by someone else and ``overwrite``
+        is False.
+    OutputError
+        If the staging folder cannot be created, the block raises an :class:`OSError`, or the
+        swap fails; the staging folder is removed and an existing ``out`` is left as it was.
+    """
+    import shutil
+    import tempfile
+
+    from radar_odom.atomic import _describe
+    from radar_odom.errors import OutputError
+
+    try:
+        stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.{_STAGING}-", dir=out.parent))
+    except OSError as exc:
+        raise OutputError(
+            f"output folder {out}: cannot create a staging folder in {out.parent} ({_describe(exc)})"
+        ) from None
+    try:
+        try:
+            yield stage
+        except OutputError:
+            raise
+        except OSError as exc:
+            raise OutputError(
+                f"output folder {out}: cannot write ({_describe(exc)}); the previous folder, if any, is kept"
+            ) from None
+        _check_output_folder(out, overwrite)  # again: another run may have filled it meanwhile
+        _swap_into_place(stage, out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)  # gone already after a successful swap
+
+
+def _swap_into_place(stage: Path, out: Path) -> None:
+    """Rename ``stage`` onto ``out``; an existing ``out`` is renamed aside first, then removed."""
+    import shutil
+    import tempfile
+
+    from radar_odom.atomic import _describe
+    from radar_odom.errors import OutputError
+
+    old = None
+    try:
+        mode = out.stat().st_mode & 0o7777 if out.is_dir() else 0o777 & ~_umask()
+        os.chmod(stage, mode)  # mkdtemp gives 0o700; a folder of results is as a plain mkdir's
+    except OSError:
+        pass  # permissions are a nicety; the content is what matters
+    if out.is_dir():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.{_REPLACED}-", dir=out.parent))
+        try:
+            os.rename(out, old)  # onto the empty placeholder: replaces it atomically
+        except OSError as exc:
+            os.rmdir(old)
+            reason = _describe(exc)
+            raise OutputError(f"output folder {out}: cannot move the previous run aside ({reason})") from None
+    try:
+        os.rename(stage, out)
+    except OSError as exc:
+        if old is not None:
+            os.rename(old, out)  # put the previous run back
+        reason = _describe(exc)
+        raise OutputError(f"output folder {out}: cannot move the new run into place ({reason})") from None
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _umask() -> int:
+    """The process's umask (read by setting and restoring it)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _write_into(result: EvaluationResult, out: Path, figures: bool) -> list[Path]:
+    """Write every output of :func:`write_outputs` into the existing, empty folder ``out``."""
+    from radar_odom.atomic import write_json_atomic, write_text_atomic
+
+    written = [
+        write_json_atomic(out / "results.json", result.rows, indent=1),
+        write_json_atomic(out / "settings.json", _settings(result), indent=1),
+    ]
+    (out / "estimates").mkdir()
     for m in result.methods:
         tdir = out / "trajectories" / _safe(m.scene)
         tdir.mkdir(parents=True, exist_ok=True)
         path = out / "estimates" / f"{_safe(m.scene)}__{_safe(m.method)}.json"
-        path.write_text(json.dumps(_estimates_json(m)) + "\n")
-        written.append(path)
+        written.append(write_json_atomic(path, _estimates_json(m), indent=None))
         truth_written = False
         for run in m.runs:
             if run.trajectory is not None:
@@ -292,9 +423,7 @@ def write_outputs(
         for spec in result.scenes:
             figs[spec.label] = plot_scene(result, spec.label, out)
             written.extend(figs[spec.label])
-    path = out / "report.md"
-    path.write_text(_report(result, figs, out))
-    written.append(path)
+    written.append(write_text_atomic(out / "report.md", _report(result, figs, out)))
     return written
 
 
