@@ -175,6 +175,6 @@ class _NoJobs:
 
 def test_cached_chunks_are_reused(serial, tmp_path):
     first = evaluate(SHORT, LocalExecutor(1), cache_dir=tmp_path / "cache")
-    assert len(list((tmp_path / "cache").glob("chunk-*.pkl"))) == 2
+    assert len(list((tmp_path / "cache").glob("chunk-*.npz"))) == 2
     again = evaluate(SHORT, _NoJobs(), cache_dir=tmp_path / "cache")
     assert rows_equal(first.rows, serial.rows) and rows_equal(again.rows, serial.rows)

@@ -102,7 +102,7 @@ def test_robust_loss_resists_outliers(drive):
     truth, times, truth_poses, _ = drive
     est = simulate_estimates(truth, times, DEFAULT_RADAR_STD, np.random.default_rng(4), extrinsics=EXTRINSICS,
                              outliers=range(20, 300, 25))
-    plain = _rms(pose_errors(fuse(est, "gtsam-batch", extrinsics=EXTRINSICS), truth_poses)[0])
+    plain = _rms(pose_errors(fuse(est, "gtsam-batch", extrinsics=EXTRINSICS, robust="none"), truth_poses)[0])
     for loss in ("huber", "cauchy"):
         robust = _rms(pose_errors(fuse(est, "gtsam-batch", extrinsics=EXTRINSICS, robust=loss), truth_poses)[0])
         assert robust < plain

@@ -208,8 +208,12 @@ class FusionConfig:
     vehicle: VehicleModel | None = None
     """The wheeled-vehicle model (body at the rear axle, x forward), or None for a free
     body. ``radar-odom evaluate`` turns it on for its car drives."""
-    robust: str = "none"
-    """Robust loss on the radar factors: ``none``, ``huber`` or ``cauchy`` (graph back ends)."""
+    robust: str = "huber"
+    """Robust loss on the radar factors of the graph back ends: ``none``, ``huber`` or
+    ``cauchy``. Huber by default: per-frame estimates have heavier tails than their claimed
+    covariances (cells holding several scatterers, wrong integer cycles), and a quadratic
+    loss lets one confident outlier bend the whole smoothed trajectory; Huber costs about 5 %
+    of efficiency on Gaussian data (``evaluation/fusion_checks.py`` shows both)."""
     robust_k: float = 1.345
     """Tuning constant of the robust loss (in standard deviations)."""
     bridge_inflation: float = 10.0

@@ -158,6 +158,46 @@ def innovation_gate(innovation: ArrayLike, innovation_covariance: ArrayLike, pro
     return GateResult(nis, int(y.size), threshold)
 
 
+def inflation_to_gate(
+    innovation: ArrayLike, predicted_covariance: ArrayLike, measurement_covariance: ArrayLike, threshold: float
+) -> float:
+    """The factor ``a >= 1`` on the measurement covariance that puts an innovation on the gate.
+
+    Parameters
+    ----------
+    innovation : (k,) array
+        ``y = z - h(x)``.
+    predicted_covariance : (k, k) array
+        ``H P H^T``.
+    measurement_covariance : (k, k) array
+        ``R``.
+    threshold : float
+        The gate, ``chi2.ppf(p, k)``.
+
+    Returns
+    -------
+    float
+        ``a`` with ``y^T (H P H^T + a R)^-1 y = threshold`` (bisection in ``log a``; 1 when the
+        innovation already passes, the largest tried, 1e12, when even that does not suffice).
+    """
+    y = np.asarray(innovation, dtype=np.float64).reshape(-1)
+    hph = np.asarray(predicted_covariance, dtype=np.float64)
+    r = np.asarray(measurement_covariance, dtype=np.float64)
+
+    def nis(a: float) -> float:
+        return innovation_gate(y, hph + a * r, None).nis
+
+    if nis(1.0) <= threshold:
+        return 1.0
+    lo, hi = 0.0, 12.0 * np.log(10.0)
+    if nis(float(np.exp(hi))) > threshold:
+        return float(np.exp(hi))
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if nis(float(np.exp(mid))) > threshold else (lo, mid)
+    return float(np.exp(hi))
+
+
 def ekf_transition_jacobian(twist: ArrayLike, dt_s: float) -> NDArray[np.float64]:
     """(12, 12) Jacobian ``F`` of the error-state prediction over ``dt_s`` (see the module notes).
 
@@ -344,8 +384,14 @@ class TwistEkf:
         h = ekf_measurement_jacobian(self._kf.x)[obs]
         y = z - ekf_measurement(self._kf.x)[obs].reshape(-1, 1)
         gate = innovation_gate(y, h @ self._kf.P @ h.T + r, self.gate_probability)
-        if not gate.accepted:
+        if gate.dof == 0:
             return gate
+        if gate.rejected:
+            # Down-weighted to the gate's edge rather than dropped: the covariance is inflated
+            # until the innovation sits exactly at the threshold, so a wild measurement moves
+            # the state by no more than a borderline one, and a good measurement whose claimed
+            # covariance is too small still counts.
+            r = r * inflation_to_gate(y, h @ self._kf.P @ h.T, r, gate.threshold)
         self._kf.update(z, lambda x: ekf_measurement_jacobian(x)[obs],
                         lambda x: ekf_measurement(x)[obs].reshape(-1, 1), R=r)
         delta = self._kf.x[:6, 0].copy()

@@ -56,7 +56,11 @@ _POSE_VARIANCE_FLOOR = 1e-14
 """Variance added to every relative-pose covariance [m^2, rad^2]."""
 _LM_MAX_ITERATIONS = 100
 _LM_RELATIVE_TOL = 1e-12
-_ISAM2_RELINEARIZE_THRESHOLD = 1e-3
+_ISAM2_RELINEARIZE_THRESHOLD = 1e-5
+"""Relinearise a pose once its update exceeds this [m, rad]. Small enough that the robust (Huber)
+weights and Jacobians follow the solution: with 1e-3 the smoothed solution stalled 8 cm from
+the batch optimum on a 400-frame drive; with 1e-5 it is within 0.3 mm (and the online poses
+gain as much)."""
 
 
 def X(k: int) -> int:
