@@ -278,3 +278,49 @@ def test_bad_configurations():
         cfar_threshold_factor(10, 1.0)
     with pytest.raises(RadarOdomError, match="config"):
         ca_cfar_2d(np.ones((32, 32)), config={"guard_cells": (1, 1)})  # type: ignore[arg-type]
+
+
+# -- ordered-statistic CFAR ------------------------------------------------------------------
+
+from radar_odom.dsp.cfar import os_cfar_2d, os_threshold_factor  # noqa: E402
+
+
+@pytest.mark.parametrize("n_integrated", [1, 16])
+def test_os_cfar_false_alarm_rate_matches_the_request(rng, n_integrated):
+    """On noise only the OS-CFAR declares a share pfa of the cells (binomial 5-sigma tolerance)."""
+    pfa = 1e-3
+    config = CfarConfig(false_alarm_probability=pfa, local_maxima=False)
+    counts = [len(os_cfar_2d(_noise_map(rng, n_integrated=n_integrated), config, n_integrated)) for _ in range(3)]
+    n_cells = 3 * N_RANGE * N_DOPPLER
+    assert abs(sum(counts) - pfa * n_cells) < 5 * np.sqrt(pfa * n_cells)
+
+
+def test_os_threshold_factor_limits():
+    # k = N with K = 1: P(X > a max_i Y_i) has no closed form, but a larger rank or pfa needs a
+    # smaller factor, and integration (K = 64) narrows the noise so the factor nears 1.
+    a = os_threshold_factor(248, 186, 1e-5, 1)
+    assert os_threshold_factor(248, 240, 1e-5, 1) < a
+    assert os_threshold_factor(248, 186, 1e-3, 1) < a
+    assert 1 < os_threshold_factor(248, 186, 1e-5, 64) < 2
+    # N = 1, k = 1, K = 1: P(X > a Y) = 1 / (1 + a) exactly for exponential X, Y.
+    assert os_threshold_factor(1, 1, 0.01, 1) == pytest.approx(99.0, rel=1e-4)
+    with pytest.raises(ConfigError, match="rank"):
+        os_threshold_factor(10, 11, 1e-3)
+
+
+def test_os_cfar_detects_a_target_beside_a_dense_ridge(rng):
+    """A ridge of strong cells along range (a wall) fills the training ring of a weaker target
+    beside it: the cell average rises above the target's threshold, the order statistic does not."""
+    noise = _noise_map(rng, n_integrated=16) / 16
+    ridge_doppler = 20
+    noise[100:200, ridge_doppler] += 10 ** (40 / 10)  # 40 dB ridge over 100 range bins
+    target = (150, ridge_doppler + 3)  # beside the ridge, inside the training ring, outside the guard box
+    noise[target] += 10 ** (22 / 10)  # 22 dB target
+    config = CfarConfig(false_alarm_probability=1e-5)
+    ca = ca_cfar_2d(noise * 16, config, n_integrated=16)
+    os_ = os_cfar_2d(noise * 16, config, n_integrated=16)
+    hit = lambda det: np.any((det.range_bins == target[0]) & (det.doppler_bins == target[1]))  # noqa: E731
+    assert not hit(ca) and hit(os_)
+    # its SNR is referred to the noise, not to the ridge: within 1 dB of 22 dB + 1 / 16 scatter
+    row = np.flatnonzero((os_.range_bins == target[0]) & (os_.doppler_bins == target[1]))[0]
+    assert abs(os_.snr_db[row] - 22) < 1.5

@@ -370,3 +370,16 @@ def test_an_unchecked_first_pass_rotation_does_not_correct_the_velocity(case_a, 
     ev, _ = _errors(r, motion)
     assert r.valid and len(calls) >= 2
     assert np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev
+
+
+def test_summed_power_os_cfar_detection_on_case_a(case_a):
+    """Opt-in detection on the channel-summed power with OS-CFAR: more cells than the reference
+    channel's CA-CFAR on the same frame, and the case-A accuracy bar still met."""
+    frame, motion = case_a[3]
+    ref = YuanEstimator().process_frame(frame)
+    summed = YuanEstimator(detection="summed-os").process_frame(frame)
+    ev, _ = _errors(summed, motion)
+    assert summed.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev
+    assert summed.diagnostics["velocity_inliers"] > ref.diagnostics["velocity_inliers"]
+    with pytest.raises(ConfigError, match="detection"):
+        YuanConfig(detection="max")

@@ -31,6 +31,8 @@ __all__ = [
     "CfarConfig",
     "Detections",
     "ca_cfar_2d",
+    "os_cfar_2d",
+    "os_threshold_factor",
     "cfar_threshold_factor",
     "training_statistics",
     "suppress_sidelobes",
@@ -452,6 +454,147 @@ def ca_cfar_2d(
     order = np.argsort(-power, kind="stable")
     r, d, power = r[order], d[order], power[order]
     noise_power = noise[r, d]
+    with np.errstate(divide="ignore"):
+        snr_db = 10.0 * np.log10(power / noise_power)
+    return Detections(
+        range_bins=r.astype(np.int64),
+        doppler_bins=d.astype(np.int64),
+        power=power,
+        noise_power=noise_power,
+        snr_db=snr_db,
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def os_threshold_factor(n_training: int, rank: int, false_alarm_probability: float, n_integrated: int = 1) -> float:
+    """Threshold factor alpha of an ordered-statistic CFAR on Gamma(K) noise cells.
+
+    Parameters
+    ----------
+    n_training : int
+        Training cells N around the cell under test.
+    rank : int
+        The k-th smallest training cell (1 <= k <= N) is the noise estimate.
+    false_alarm_probability : float
+        Requested probability that a noise-only cell exceeds ``alpha * X_(k)``, in (0, 1).
+    n_integrated : int
+        K complex channels summed non-coherently into each cell (noise-only cell ~ Gamma(K)).
+
+    Returns
+    -------
+    float
+        alpha with ``E_t[ P(Gamma(K) > alpha F^-1(t)) ] = pfa``, t ~ Beta(k, N - k + 1) the
+        probability-integral transform of the k-th order statistic (F the Gamma(K) cdf),
+        evaluated by Gauss-Legendre quadrature over t.
+
+    Raises
+    ------
+    ConfigError
+        If a count is out of range or the probability is not in (0, 1).
+    """
+    from scipy import optimize, stats
+
+    if not (_is_int(n_training) and _is_int(rank) and _is_int(n_integrated)) or not 1 <= rank <= n_training or n_integrated < 1:
+        raise ConfigError(
+            f"os_threshold_factor: need 1 <= rank <= n_training and n_integrated >= 1, got {rank}, {n_training}, {n_integrated}"
+        )
+    if not _is_probability(false_alarm_probability):
+        raise ConfigError(f"os_threshold_factor: false_alarm_probability must be in (0, 1), got {false_alarm_probability!r}")
+    nodes, w = np.polynomial.legendre.leggauss(200)
+    t = (nodes + 1) / 2
+    # density of the order statistic's t, on the quadrature nodes (weights sum to 1)
+    dens = stats.beta.pdf(t, rank, n_training - rank + 1) * w / 2
+    dens /= dens.sum()
+    y = stats.gamma.ppf(t, n_integrated)
+    log_pfa = np.log(false_alarm_probability)
+
+    def excess(log_alpha: float) -> float:
+        tail = stats.gamma.sf(np.exp(log_alpha) * y, n_integrated)
+        return float(np.log(np.sum(dens * tail) + 1e-300) - log_pfa)
+
+    return float(np.exp(optimize.brentq(excess, -5.0, 12.0, xtol=1e-10)))
+
+
+def os_cfar_2d(
+    power_map: ArrayLike,
+    config: CfarConfig | None = None,
+    n_integrated: int = 1,
+    rank_fraction: float = 0.75,
+) -> Detections:
+    """Detect targets with a two-dimensional ordered-statistic CFAR (OS-CFAR).
+
+    The noise estimate of a cell is the k-th smallest of its training cells (k = rank_fraction
+    N), not their mean: along a dense ridge of scatterers (a wall, a row of parked cars) the
+    strong training cells raise a cell-averaging threshold and mask their neighbours, while
+    an order statistic ignores up to N - k of them.
+
+    Parameters
+    ----------
+    power_map : (n_range, n_doppler) real array
+        Non-negative cell powers (or their sum over ``n_integrated`` channels), range bins
+        along axis 0, unshifted Doppler bins along axis 1.
+    config : CfarConfig, optional
+        Guard and training windows, false-alarm probability, local-maximum filter and
+        Doppler wrapping, as for :func:`ca_cfar_2d`.
+    n_integrated : int
+        Channels K summed non-coherently into each cell (noise-only cell ~ Gamma(K)).
+    rank_fraction : float
+        k / N, in (0, 1].
+
+    Returns
+    -------
+    Detections
+        Sorted by decreasing power; ``noise_power`` is the order statistic scaled to the
+        mean of a noise-only cell (so ``snr_db`` is comparable to the CA-CFAR's).
+
+    Raises
+    ------
+    DataFormatError
+        If the map is not 2-D, finite and non-negative.
+    ConfigError
+        If ``config``, ``n_integrated`` or ``rank_fraction`` is invalid.
+
+    Notes
+    -----
+    The range axis is reflected at its ends (every cell has the full N training cells); the
+    Doppler axis wraps with ``wrap_doppler``. Threshold: ``power > alpha X_(k)`` with alpha
+    from :func:`os_threshold_factor`.
+
+    References
+    ----------
+    .. [1] H. Rohling, "Radar CFAR thresholding in clutter and multiple target situations",
+       IEEE Trans. Aerospace and Electronic Systems, AES-19(4), pp. 608-621, 1983.
+    """
+    from scipy import stats
+
+    data = _as_power_map(power_map)
+    config = _check_config(config)
+    if not _is_int(n_integrated) or n_integrated < 1:
+        raise ConfigError(f"n_integrated must be a positive integer, got {n_integrated!r}")
+    if not (isinstance(rank_fraction, (int, float)) and 0 < rank_fraction <= 1):
+        raise ConfigError(f"rank_fraction must be in (0, 1], got {rank_fraction!r}")
+    (hr, hd), (gr, gd) = config.window_half_widths, config.guard_cells
+    footprint = np.ones((2 * hr + 1, 2 * hd + 1), dtype=bool)
+    footprint[hr - gr : hr + gr + 1, hd - gd : hd + gd + 1] = False
+    n_train = int(np.count_nonzero(footprint))
+    rank = max(1, min(n_train, int(round(rank_fraction * n_train))))
+    # Pad (range reflected, Doppler wrapped or reflected), filter, crop: rank_filter takes one mode.
+    padded = np.pad(data, ((hr, hr), (0, 0)), mode="reflect")
+    padded = np.pad(padded, ((0, 0), (hd, hd)), mode="wrap" if config.wrap_doppler else "reflect")
+    order_stat = ndimage.rank_filter(padded, rank - 1, footprint=footprint)[hr : hr + data.shape[0], hd : hd + data.shape[1]]
+    alpha = os_threshold_factor(n_train, rank, config.false_alarm_probability, int(n_integrated))
+    with np.errstate(invalid="ignore"):
+        detected = (order_stat > 0) & (data > alpha * order_stat)
+    if config.local_maxima:
+        local_max = ndimage.maximum_filter(data, size=3, mode=("nearest", "wrap" if config.wrap_doppler else "nearest"))
+        detected &= data == local_max
+    r, d = np.nonzero(detected)
+    power = data[r, d]
+    order = np.argsort(-power, kind="stable")
+    r, d, power = r[order], d[order], power[order]
+    # the median-ish order statistic of Gamma(K) noise, scaled to the noise mean K
+    scale = n_integrated / stats.gamma.ppf(rank / (n_train + 1), n_integrated)
+    noise_power = order_stat[r, d] * scale
     with np.errstate(divide="ignore"):
         snr_db = 10.0 * np.log10(power / noise_power)
     return Detections(

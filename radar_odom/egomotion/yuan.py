@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from radar_odom.array import ArrayGeometry
 from radar_odom.dsp.angles import AngleConfig, estimate_angles, steering_vectors
-from radar_odom.dsp.cfar import CfarConfig, ca_cfar_2d, suppress_sidelobes
+from radar_odom.dsp.cfar import CfarConfig, ca_cfar_2d, os_cfar_2d, suppress_sidelobes
 from radar_odom.dsp.range_doppler import effective_carrier_hz, interpolate_peaks, range_profiles, reference_spectrum
 from radar_odom.egomotion.base import UNOBSERVED_VARIANCE, EgoMotion, build_config, register_estimator
 from radar_odom.egomotion.robust import RobustFit, plain_linear_fit, robust_linear_fit
@@ -101,6 +101,8 @@ class YuanConfig:
     sidelobes through which other scatterers leak into a cell and tilt its direction."""
     cfar: CfarConfig = field(default_factory=CfarConfig)
     """Detection on the reference channel's range-Doppler power at u0."""
+    detection: Literal["reference", "summed-os"] = "reference"
+    """Detector and power map (see :attr:`CellConfig.detection`)."""
     sidelobe_margin_db: float | None = 3.0
     """Drop detections that can be range or Doppler sidelobes of stronger ones (see
     :func:`~radar_odom.dsp.cfar.suppress_sidelobes`); None keeps every CFAR detection."""
@@ -152,8 +154,8 @@ class YuanConfig:
     max_rate_radps: float | None = 10.0
     """A fitted rotation rate above this about any axis [rad/s] marks the rotation fit as
     failed: the frame reports its velocity, angular velocity 0 and a variance of
-    :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE` (``diagnostics["rotation_observed"]
-    = False``). 10 rad/s turns the line of sight by 0.04 rad between the default groups, far
+    :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE` (``diagnostics["rotation_claimed"]
+    = False``), and the rate corrects nothing. 10 rad/s turns the line of sight by 0.04 rad between the default groups, far
     beyond road vehicles; None keeps every fit."""
     doppler_bias_mps: float = 0.015
     """Bias of one cell's sub-bin Doppler ``u . v`` that does not average out over cells [m/s]
@@ -230,6 +232,7 @@ class YuanConfig:
             ("rotation", ("direction-rates", "kabsch")),
             ("ambiguity", ("fit", "cell")),
             ("window", ("auto", "none", "hann")),
+            ("detection", ("reference", "summed-os")),
             ("angle_cost", ("eq24", "free-phase")),
         ):
             if getattr(self, name) not in choices:
@@ -242,6 +245,7 @@ class YuanConfig:
         return CellConfig(
             window="hann" if self.window == "auto" else self.window,
             cfar=self.cfar,
+            detection=self.detection,
             sidelobe_margin_db=self.sidelobe_margin_db,
             max_fit_loss=self.max_fit_loss,
             dynamic_range_db=self.dynamic_range_db,
@@ -332,6 +336,11 @@ class CellConfig:
     """Window of the range-Doppler spectra (see :attr:`YuanConfig.window`)."""
     cfar: CfarConfig = field(default_factory=CfarConfig)
     """Detection on the reference channel's range-Doppler power of the first group."""
+    detection: Literal["reference", "summed-os"] = "reference"
+    """``reference``: CA-CFAR on the reference channel's power (the paper). ``summed-os``:
+    OS-CFAR (:func:`~radar_odom.dsp.cfar.os_cfar_2d`) on the power summed over the live
+    channels (non-coherent integration), which neither masks cells along dense ridges nor
+    misses cells in a null of the reference element."""
     sidelobe_margin_db: float | None = 3.0
     """Sidelobe suppression margin without a window [dB]; None keeps every CFAR detection."""
     max_fit_loss: float | None = 5e-3
@@ -356,6 +365,8 @@ class CellConfig:
     def __post_init__(self) -> None:
         if self.window not in ("none", "hann"):
             raise ConfigError(f"CellConfig.window must be one of none, hann, got {self.window!r}")
+        if self.detection not in ("reference", "summed-os"):
+            raise ConfigError(f"CellConfig.detection must be one of reference, summed-os, got {self.detection!r}")
         for name, minimum in (("max_detections", 1), ("min_detections", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
@@ -524,10 +535,17 @@ def _measure_cells(
         raise CellExtractionError("non-finite samples in the chirp groups", 0)
     clock.lap("fft")
 
-    # 3. CA-CFAR on the reference channel's power of the first group; one synthetic target per cell.
-    power = np.abs(reference_spectrum(profiles[0], 0, cfg.window)) ** 2
+    # 3. CFAR on the first group's power, one synthetic target per cell: CA-CFAR on the
+    # reference channel (the paper), or OS-CFAR on the power summed over the live channels.
+    if cfg.detection == "summed-os":
+        power = _fold_sum([np.abs(reference_spectrum(profiles[0], c, cfg.window)) ** 2 for c in range(cube.shape[0])])
+    else:
+        power = np.abs(reference_spectrum(profiles[0], 0, cfg.window)) ** 2
     power[: 1 if cfg.window == "none" else 2, :] = 0.0  # DC leakage, not a scatterer
-    det = ca_cfar_2d(power, cfg.cfar)
+    if cfg.detection == "summed-os":
+        det = os_cfar_2d(power, cfg.cfar, n_integrated=int(cube.shape[0]))
+    else:
+        det = ca_cfar_2d(power, cfg.cfar)
     if len(det):  # cells far below the strongest are leakage of the spectra, not scatterers
         det = det.subset(det.power >= det.power[0] * 10 ** (-cfg.dynamic_range_db / 10))
     if cfg.sidelobe_margin_db is not None and cfg.window == "none":  # drop copies of strong cells
@@ -671,7 +689,12 @@ class YuanEstimator:
         (Eq. 25) fitted to the model of Eq. 26 by least squares (or pattern search) for
         (vx, vy, vz) (Eq. 27); rotation by Kabsch on the Eq. 28 points with Eq. 29-30, or by
         the robust direction-rate fit (``rotation="direction-rates"``). Translation and
-        rotation are each corrected with the other twice.
+        rotation are each corrected with the other twice; only a rotation the frame claims
+        (enough inliers, a plausible rate, a bounded rate uncertainty) corrects the velocity,
+        and an unclaimed one is reported as 0 with
+        :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE` (``diagnostics["rotation_claimed"]``,
+        ``diagnostics["rotation_claim"]`` says why). The velocity covariance adds to the
+        weighted fit's the errors common to all cells and the rotation's uncertainty.
         """
         cfg = self.config
         if cfg.window != "auto":
