@@ -20,7 +20,7 @@ from radar_odom.report import write_outputs
 
 HERE = Path(__file__).resolve().parent
 STORED = HERE / "results" / "evaluate" / "default"
-"""The stored output of ``radar-odom evaluate --out evaluation/results/evaluate/default``."""
+"""The stored output of ``radar-odom evaluate --out evaluation/results/evaluate/default --overwrite``."""
 RUNS = HERE / "results" / "evaluate"
 """Where a script's own runs go (one folder per scene)."""
 PAPER_OUT = HERE / "results" / "paper"

@@ -5,7 +5,7 @@
 
 Reads the TUM trajectories of a stored run of the main job (default
 evaluation/results/evaluate/default, made by
-``radar-odom evaluate --out evaluation/results/evaluate/default``) and draws, for each scene,
+``radar-odom evaluate --out evaluation/results/evaluate/default --overwrite``) and draws, for each scene,
 every method's fused car trajectory over the ground truth; writes
 evaluation/results/paper/fig10_trajectories_<fusion>.png. Without --reuse it first evaluates
 scene1 and scene2 again (--frames, --seed) into evaluation/results/evaluate/<scene>/.

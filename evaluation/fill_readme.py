@@ -28,7 +28,7 @@ def _evaluate_tables(folder: Path) -> str | None:
     settings = json.loads((folder / "settings.json").read_text())
     cmd = settings["command_equivalent"]
     head = (
-        f"`{folder.relative_to(HERE.parent).as_posix()}/`: scenes {', '.join(cmd['scenes'])}, "
+        f"`{folder.relative_to(HERE.parent).as_posix()}/`: scenes {', '.join(s['label'] for s in settings['scenes'])}, "
         f"{cmd['frames']} frames from frame {cmd['start_frame']}, seed {cmd['seed']}; "
         f"wall time {settings['wall_s']:.0f} s on {settings['machine']['cpus']} cores "
         f"(Python {settings['machine']['python']})."
@@ -45,12 +45,30 @@ SECTIONS = {
     "bench-estimator": lambda: _read(RESULTS / "bench_estimator.md"),
     "evaluate-default": lambda: _evaluate_tables(RESULTS / "evaluate" / "default"),
     "evaluate-sequence-105": lambda: _evaluate_tables(RESULTS / "evaluate" / "sequence_105"),
+    "fusion-accuracy": lambda: _read_tables(RESULTS / "fusion_accuracy.md"),
+    "bench-online": lambda: _read_tables(RESULTS / "bench_online.md"),
+    "bench-fusion": lambda: _read_tables(RESULTS / "bench_fusion.md"),
+    "fusion-checks": lambda: _read_tables(RESULTS / "fusion" / "fusion_checks.md"),
+    "fusion-prior-sweep": lambda: _read_tables(RESULTS / "fusion" / "fusion_prior_sweep.md"),
 }
 """Section name -> function giving its text (None: leave the section as it is)."""
 
 
 def _read(path: Path) -> str | None:
     return path.read_text().strip() if path.is_file() else None
+
+
+def _read_tables(path: Path) -> str | None:
+    """The markdown tables of a result file (its title and command lines are left out: the
+    README names the command next to the section)."""
+    if not path.is_file():
+        return None
+    lines = path.read_text().strip().splitlines()
+    keep = [ln for ln in lines if ln.startswith("|") or ln.startswith("Over ") or not ln.strip()]
+    text = "\n".join(keep).strip()
+    while "\n\n\n" in text:
+        text = text.replace("\n\n\n", "\n\n")
+    return text
 
 
 def main() -> int:

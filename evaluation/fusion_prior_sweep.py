@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from radar_odom.evaluate import EvaluationConfig, evaluate
+from radar_odom.evaluate import DEFAULT_METHODS, EvaluationConfig, evaluate
 from radar_odom.executor import make_executor
 from radar_odom.fusion import FusionConfig, VehicleDynamics, VehicleModel
 from radar_odom.fusion.api import run_backend
@@ -32,7 +32,9 @@ from radar_odom.scenes import open_drive
 OUT = Path(__file__).resolve().parent / "results" / "fusion"
 FACTORS = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 1e1, 1e2)
 BACKENDS = ("gtsam-batch", "ekf")
-METHODS = ("yuan", "modified-doa", "kellner")
+METHODS = DEFAULT_METHODS
+"""The main job's estimators, so that its ``--cache`` serves this script too (methods with
+fewer than 90 % valid frames are left out of the table)."""
 
 
 def scaled(factor: float) -> FusionConfig:
@@ -58,6 +60,8 @@ def main() -> None:
         result = evaluate(config, executor, progress=True, cache_dir=args.cache)
     table: dict[tuple[str, str], dict[str, float]] = {}
     for m in result.methods:
+        if sum(e.valid for e in m.estimates) < 0.9 * len(m.estimates):
+            continue
         drive = open_drive(m.scene, config.drive_config)
         bounds = interval_bounds([e.time_s for e in m.estimates])
         truth = Trajectory(bounds, drive.car.poses(bounds))

@@ -5,7 +5,7 @@
 
 The first re-renders the table from the main job's stored run
 (evaluation/results/evaluate/default/results.json, made by
-``radar-odom evaluate --out evaluation/results/evaluate/default``); the second evaluates
+``radar-odom evaluate --out evaluation/results/evaluate/default --overwrite``); the second evaluates
 scene2 again (400 frames, every estimator and fusion back end) and stores the run in
 evaluation/results/evaluate/scene2/. Both write evaluation/results/paper/table4_scene2.md:
 the Table IV layout (RTE from dead reckoning, as the paper integrates) with the paper's

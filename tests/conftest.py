@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +10,12 @@ import pytest
 
 from radar_odom import ArrayGeometry, RadarConfig
 
-SHARED_RADARSCENES = Path(__file__).resolve().parents[2] / "shared" / "data" / "radarscenes"
+SHARED_RADARSCENES = Path(
+    os.environ.get("RADARSCENES_DIR", Path(__file__).resolve().parents[2] / "shared" / "data" / "radarscenes")
+)
+"""The one setting of the tests that use real RadarScenes data: the folder holding
+``sequence_N`` folders, from the ``RADARSCENES_DIR`` environment variable (default: a
+``shared/data/radarscenes`` folder beside the repository). The tests skip without it."""
 
 
 @pytest.fixture

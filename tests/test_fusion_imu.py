@@ -136,8 +136,12 @@ def test_smoothed_nees_is_consistent(drive, full_runs):
     assert DOF / NEES_FACTOR < nees.mean() < DOF * NEES_FACTOR
 
 
-def test_online_covariance_is_the_newest_poses(drive, full_runs):
-    online, smoothed = full_runs["online"], full_runs["smoothed"]
+def test_online_covariance_is_the_newest_poses(drive):
+    # Quadratic loss: with the default Huber loss the lazily relinearised online weights
+    # differ from the converged ones, and the last poses by about a centimetre.
+    _, _, _, imu, estimates = drive
+    plain = FusionConfig(robust="none")
+    online, smoothed, _ = _run(make_steps(estimates, EXTRINSICS, plain), imu, plain)
     assert online.covariances.shape == smoothed.covariances.shape == (len(drive[1]) + 1, 6, 6)
     # the last pose has seen every step in both modes: same estimate, same uncertainty
     # (to 1 mm, 1 mrad: iSAM2 relinearises lazily; the pose std is ~3 cm)
@@ -330,3 +334,22 @@ def test_vehicle_velocity_factor_jacobians():
     _, jac = _eval(error_vehicle_velocity, keys, _values(poses, vels), True)
     for which in range(2):
         np.testing.assert_allclose(jac[which], _numeric(error_vehicle_velocity, keys, poses, vels, which), atol=1e-7)
+
+
+def test_rotation_the_gyro_contradicts_is_dropped(drive):
+    """Estimates that claim a rotation 0.3 rad/s off with a 0.01 rad/s standard deviation (what
+    a cell holding several scatterers can do) on every 20th step: the gyroscope's prediction
+    rejects exactly those claims, keeps their velocity, and the trajectory stays as good as
+    without them (within 10 %)."""
+    _, _, truth_poses, imu, estimates = drive
+    bad = set(range(15, len(estimates), 20))
+    wrong = [
+        EgoMotion(e.time_s, e.velocity_mps, e.angular_velocity_radps + (0.3 if k in bad else 0.0), e.covariance,
+                  e.n_detections, True, e.method)
+        for k, e in enumerate(estimates)
+    ]
+    no_robust = FusionConfig(robust="none")
+    _, clean, _ = _run(make_steps(estimates, EXTRINSICS, no_robust), imu, no_robust)
+    _, gated, backend = _run(make_steps(wrong, EXTRINSICS, no_robust), imu, no_robust)
+    assert set(backend.rotation_rejected) == bad
+    assert _rms(pose_errors(gated, truth_poses)[0]) < 1.1 * _rms(pose_errors(clean, truth_poses)[0])

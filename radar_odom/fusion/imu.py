@@ -838,6 +838,8 @@ class GraphImu:
         self.imu = imu
         self.noise = imu.noise.covering(self.config.dynamics, imu.gravity_mps2)
         """The noise model the graph uses (calibration errors folded in)."""
+        self.rotation_rejected: list[int] = []
+        """Steps (0-based) whose radar rotation the gyroscope contradicted (dropped, velocity kept)."""
         self.params = preintegration_params(imu, self.config.dynamics)
         self.covariances = covariances
         self._pose0 = as_pose("initial_pose", initial_pose)
@@ -902,13 +904,14 @@ class GraphImu:
         pose_k, vel_k, bias_k = self._state
         pim = preintegrate(self.imu, step.t_start_s, step.t_end_s, self.params, bias_k)
         graph.add(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), Bk(k), Bk(k + 1), pim))
+        predicted = pim.predict(gtsam.NavState(pose_k, vel_k), bias_k)
         if step.measured:
+            step = self._gate_rotation(step, pose_k, predicted.pose(), len(self._times) - 1)
             radar = radar_twist_factor((X(k), V(k), X(k + 1), V(k + 1)), step, self.config)
             if radar is not None:
                 graph.add(radar)
         if self.config.vehicle is not None:
             graph.add(vehicle_velocity_factor(X(k + 1), V(k + 1), self.config))
-        predicted = pim.predict(gtsam.NavState(pose_k, vel_k), bias_k)
         values.insert(X(k + 1), predicted.pose())
         values.insert(V(k + 1), predicted.velocity())
         values.insert(Bk(k + 1), bias_k)
@@ -925,6 +928,40 @@ class GraphImu:
         self._bridged.append(not step.measured)
         cov = to_gtsam_covariance(self.isam.marginalCovariance(X(k + 1))) if self.covariances else None
         return PoseEstimate(step.t_end_s, pose.matrix(), cov, not step.measured)
+
+    def _gate_rotation(self, step: RadarStep, pose_k: gtsam.Pose3, predicted: gtsam.Pose3, index: int) -> RadarStep:
+        """The step with its radar rotation dropped when the gyroscope contradicts it.
+
+        The rotation the radar claims is tested against the IMU's prediction over the step
+        (``Log(R_k^T R_pred) / dt`` through the mounting), with the covariance of the claim
+        plus the gyroscope's white noise over the step and its bias prior: past the
+        chi-square gate of ``config.gate_probability`` the rotation block is marked
+        unobserved (its velocity is kept) and the step index is listed in
+        :attr:`rotation_rejected`. A raw-data estimator can claim rotation it cannot measure
+        (cells holding several scatterers); the gyro measures it far better.
+        """
+        from scipy.stats import chi2
+
+        cov = np.asarray(step.radar_covariance, dtype=np.float64)
+        rot = [i for i in (3, 4, 5) if cov[i, i] < UNOBSERVED_VARIANCE]
+        if not rot or step.radar_twist is None:
+            return step
+        t_br = np.eye(4) if step.extrinsics is None else np.asarray(step.extrinsics, dtype=np.float64)
+        w_body = so3_log(pose_k.rotation().matrix().T @ predicted.rotation().matrix()) / step.dt_s
+        w_radar = t_br[:3, :3].T @ w_body
+        idx = np.array(rot)
+        y = np.asarray(step.radar_twist, dtype=np.float64)[idx] - w_radar[idx - 3]
+        gyro_var = self.noise.gyro_noise_density**2 / step.dt_s + self.noise.gyro_bias_prior_std**2
+        s_cov = cov[np.ix_(idx, idx)] + gyro_var * np.eye(idx.size)
+        nis = float(y @ np.linalg.solve(s_cov, y))
+        if nis <= chi2.ppf(self.config.gate_probability, idx.size):
+            return step
+        self.rotation_rejected.append(index)
+        dropped = cov.copy()
+        dropped[3:, :] = 0.0
+        dropped[:, 3:] = 0.0
+        dropped[3:, 3:] = np.diag([max(cov[i, i], UNOBSERVED_VARIANCE * 100) for i in (3, 4, 5)])
+        return replace(step, radar_covariance=dropped)
 
     def optimize(self) -> gtsam.Values:
         """Levenberg-Marquardt over the whole graph from the current iSAM2 estimate.
