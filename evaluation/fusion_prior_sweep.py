@@ -4,7 +4,7 @@
 
 Runs the estimators on scene1 and scene2 once (``radar-odom evaluate``'s first stage; with
 ``--cache`` the frames' estimates are kept and reused), then fuses each method's estimates
-with the graph smoother (``gtsam-batch``) and the filter (``ekf``) for motion priors whose
+with the graph smoother (``gtsam-isam2``, smoothed) and the filter (``ekf``) for motion priors whose
 process noise is the car preset's (:meth:`radar_odom.fusion.VehicleDynamics.car`) times a
 factor from 1e-4 (a prior 100 times stiffer in standard deviation) to 1e2, with the car
 model on as in the main job. Prints and writes the ATE [m] of each, next to dead reckoning
@@ -31,7 +31,7 @@ from radar_odom.scenes import open_drive
 
 OUT = Path(__file__).resolve().parent / "results" / "fusion"
 FACTORS = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 1e1, 1e2)
-BACKENDS = ("gtsam-batch", "ekf")
+BACKENDS = ("gtsam-isam2", "ekf")
 METHODS = DEFAULT_METHODS
 """The main job's estimators, so that its ``--cache`` serves this script too (methods with
 fewer than 90 % valid frames are left out of the table)."""

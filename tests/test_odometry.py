@@ -181,3 +181,19 @@ def test_vehicle_model_gives_the_yaw_rate_of_a_doppler_only_radar_through_its_le
     # slip, absent here), and the free body, integrating a zero yaw rate, is metres off.
     assert err_car[-1] < 4 * np.sqrt(np.trace(with_car.covariances[-1][:3, :3]))
     assert err_car[-1] < 0.2 and err_free[-1] > 1.0
+
+
+@pytest.mark.parametrize("backend", ["dead-reckoning", "ekf", "gtsam-batch", "gtsam-isam2"])
+def test_a_valid_estimate_whose_covariance_is_not_one_gets_a_clear_error(drive, backend):
+    truth_poses, estimates = drive
+    bad = list(estimates[:20])
+    cov = np.diag([0.01, 0.01, -0.01, 1e-4, 1e-4, 1e-4])  # a negative variance
+    e = bad[7]
+    bad[7] = EgoMotion(e.time_s, e.velocity_mps, e.angular_velocity_radps, cov, e.n_detections, True)
+    with pytest.raises(DataFormatError, match="not positive semi-definite"):
+        fuse(bad, backend, extrinsics=SCENARIO_EXTRINSICS)
+    asym = np.eye(6) * 1e-4
+    asym[0, 1] = 1e-3
+    bad[7] = EgoMotion(e.time_s, e.velocity_mps, e.angular_velocity_radps, asym, e.n_detections, True)
+    with pytest.raises(DataFormatError, match="not symmetric"):
+        RadarOdometry(_Replay([]), "ekf" if backend == "gtsam-batch" else backend).register_estimate(bad[7], PERIOD_S)
