@@ -48,7 +48,18 @@ from radar_odom.errors import ConfigError, RadarOdomError
 from radar_odom.executor import Executor, LocalExecutor
 from radar_odom.fusion.base import FusionConfig, VehicleModel
 from radar_odom.fusion.trajectory import Trajectory
-from radar_odom.metrics import evo_ape, evo_rpe, pose_nees, rte, velocity_ape
+from radar_odom.metrics import (
+    evo_ape,
+    evo_rpe,
+    fraction_above,
+    pose_nees,
+    rotation_claim_fraction,
+    rotation_nees,
+    rte,
+    velocity_ape,
+    velocity_nees,
+    velocity_nees_values,
+)
 from radar_odom.scenes.drive import Drive, DriveConfig, ScattererConfig
 
 __all__ = [
@@ -89,6 +100,10 @@ RESULT_KEYS = (
     "ape_vy_mps",
     "ape_vz_mps",
     "ape_wz_radps",
+    "rotation_claimed_fraction",
+    "nees_velocity_mean",
+    "velocity_nees_above_99",
+    "nees_rotation_mean",
     "rte100_m",
     "rte300_m",
     "ate_m",
@@ -373,6 +388,15 @@ def run_fusion(job: FusionJob) -> MethodRun:
     imu = None
     runs = []
 
+    consistency: dict[str, Any] = {}  # the estimator's claimed uncertainty against the truth
+    if v_ape.n_valid:
+        consistency = dict(
+            rotation_claimed_fraction=_clean(rotation_claim_fraction(estimates)),
+            nees_velocity_mean=_clean(velocity_nees(estimates, truth_twists)),
+            velocity_nees_above_99=_clean(fraction_above(velocity_nees_values(estimates, truth_twists))),
+            nees_rotation_mean=_clean(rotation_nees(estimates, truth_twists)),
+        )
+
     def base_row(backend: str, mode: str) -> dict[str, Any]:
         row: dict[str, Any] = dict.fromkeys(RESULT_KEYS)
         row.update(
@@ -386,6 +410,7 @@ def run_fusion(job: FusionJob) -> MethodRun:
             ape_vy_mps=_clean(v_ape["vy"]),
             ape_vz_mps=_clean(v_ape["vz"]),
             ape_wz_radps=_clean(v_ape["wz"]),
+            **consistency,
         )
         return row
 

@@ -82,6 +82,8 @@ _ROW_COLUMNS = (
     ("ape_vy_mps", "APE vy m/s", 3),
     ("ape_vz_mps", "APE vz m/s", 3),
     ("ape_wz_radps", "APE wz rad/s", 3),
+    ("rotation_claimed_fraction", "rot. claimed", 2),
+    ("nees_velocity_mean", "NEES v", 2),
     ("rte100_m", "RTE100 m", 3),
     ("rte300_m", "RTE300 m", 3),
     ("ate_m", "ATE m", 3),
