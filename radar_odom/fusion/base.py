@@ -113,9 +113,10 @@ class VehicleDynamics:
     accel_std_mps2: float = 1.5
     """Standard deviation of the body's linear acceleration [m/s^2] (a car: gentle braking
     and accelerating about 1-2 m/s^2, hard braking 5-8)."""
-    angular_accel_std_radps2: float = 0.3
-    """Standard deviation of the body's angular acceleration [rad/s^2] (a car entering a bend:
-    yaw rate 0.3 rad/s reached in about a second)."""
+    angular_accel_std_radps2: float = 1.0
+    """Standard deviation of the body's angular acceleration [rad/s^2] (a car: a lane change
+    reaches 0.3 rad/s of yaw rate in about 0.3 s, and road bumps pitch and roll the body at
+    rates that change by 0.1 rad/s within 0.1 s)."""
     correlation_time_s: float = 1.0
     """How long an acceleration typically lasts [s] (a manoeuvre)."""
 
@@ -125,8 +126,8 @@ class VehicleDynamics:
 
     @classmethod
     def car(cls) -> "VehicleDynamics":
-        """A road vehicle: 1.5 m/s^2, 0.3 rad/s^2, manoeuvres of about 1 s (the default)."""
-        return cls(1.5, 0.3, 1.0)
+        """A road vehicle: 1.5 m/s^2, 1 rad/s^2, manoeuvres of about 1 s (the default)."""
+        return cls(1.5, 1.0, 1.0)
 
     @classmethod
     def handheld(cls) -> "VehicleDynamics":
