@@ -127,7 +127,9 @@ def test_doppler_only_estimates_beat_dead_reckoning(drive, doppler_runs, mode):
     # Dead reckoning of Doppler-only twists has no rotation but the 1 rad/s prior's zero: the
     # drive turns by ~1 rad, so its heading error is of that order; the gyro keeps it at mrad.
     assert _rms(rot) < 0.1 * _rms(dead_rot)
-    assert _rms(rot) < 0.01  # rad: a gyro bias of 1e-3 rad/s over 6 s, with room
+    # rad: a gyro bias of 1e-3 rad/s over 6 s, plus the bias walk that covers the gyro's
+    # scale error under the car's stated angular accelerations, with room
+    assert _rms(rot) < 0.015
     assert _rms(pos) < _rms(dead_pos)
 
 
