@@ -3,19 +3,19 @@ iSAM2 equal to batch, and well posed (tiny changes of the estimates change no AT
 
     python evaluation/fusion_checks.py [RUN_DIR]   # default evaluation/results/evaluate/default
 
-Reads the run's per-frame estimates (``estimates/<scene>__<method>.json``) and ground truth
-(``trajectories/<scene>/<method>__ground_truth.tum``), fuses them again with the main job's
-default settings (the car model on, the car's stated dynamics) and prints, for every scene
-and method with at least 90 % valid frames:
+For every scene and method of the run with at least 90 % valid frames it prints:
 
-* the ATE of every back end and mode divided by dead reckoning's (the acceptance bar: at
-  most 1.05), and for a method whose dead reckoning uses its own rotation (it claims
-  rotation on some frame) the IMU back ends' ratio;
-* the distance between the smoothed iSAM2 final pose and the batch one [m];
-* the largest relative change of any ATE when every estimate is perturbed by a relative
-  1e-7 (seeded), which is what another machine's rounding does.
+* the ATE (SE(3)-aligned) of every back end and mode divided by dead reckoning's, from the
+  run's ``results.json`` (the acceptance bar: at most 1.05; for the back ends with an IMU,
+  where dead reckoning runs on the estimator's own rotation, at most 0.5), and the same
+  ratio of the unaligned ATE;
+* the distance between the smoothed iSAM2 and the batch final pose [m], from the run's TUM
+  files;
+* the largest relative change of any ATE when every estimate of the run
+  (``estimates/<scene>__<method>.json``) is perturbed by a relative 1e-7 (seeded) and fused
+  again with the main job's default settings: what another machine's rounding does.
 
-Writes ``evaluation/results/fusion/fusion_checks.md``.
+Writes ``evaluation/results/fusion/fusion_checks.md`` (or ``--out``).
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from radar_odom.egomotion.base import UNOBSERVED_VARIANCE, EgoMotion, ego_motion_from_json
-from radar_odom.evaluate import DEFAULT_FUSION, EvaluationConfig, _imu
+from radar_odom.egomotion.base import EgoMotion, ego_motion_from_json
+from radar_odom.evaluate import EvaluationConfig, _imu
 from radar_odom.fusion.api import backend_class, run_backend
 from radar_odom.fusion.base import interval_bounds, make_steps
 from radar_odom.fusion.trajectory import Trajectory
@@ -41,6 +41,7 @@ PERTURBATION = 1e-7
 
 
 def perturbed(estimates: list[EgoMotion], rng: np.random.Generator) -> list[EgoMotion]:
+    """Every valid estimate's twist times (1 + 1e-7 N(0, 1)) per component."""
     out = []
     for e in estimates:
         if not e.valid:
@@ -48,24 +49,9 @@ def perturbed(estimates: list[EgoMotion], rng: np.random.Generator) -> list[EgoM
             continue
         f = 1 + PERTURBATION * rng.standard_normal(6)
         out.append(
-            EgoMotion(e.time_s, e.velocity_mps * f[:3], e.angular_velocity_radps * f[3:], e.covariance, e.n_detections, True, e.method)
+            EgoMotion(e.time_s, e.velocity_mps * f[:3], e.angular_velocity_radps * f[3:], e.covariance,
+                      e.n_detections, True, e.method)
         )
-    return out
-
-
-def ates(estimates, truth, extrinsics, cfg, imu) -> dict[tuple[str, str], float]:
-    steps = make_steps(estimates, extrinsics, cfg)
-    out: dict[tuple[str, str], float] = {}
-    finals: dict[tuple[str, str], np.ndarray] = {}
-    for backend in DEFAULT_FUSION:
-        cls = backend_class(backend)
-        trajs = run_backend(steps, backend, initial_pose=truth.poses[0], imu=imu if cls.needs_imu else None, config=cfg)
-        for mode, traj in trajs.items():
-            out[(backend, mode)] = evo_ape(traj, truth, align=True)
-            finals[(backend, mode)] = traj.poses[-1]
-    out[("isam2-vs-batch", "final m")] = float(
-        np.linalg.norm(finals[("gtsam-isam2", "smoothed")][:3, 3] - finals[("gtsam-batch", "smoothed")][:3, 3])
-    )
     return out
 
 
@@ -74,56 +60,71 @@ def main() -> None:
     p.add_argument("run", nargs="?", type=Path, default=STORED)
     p.add_argument("--out", type=Path, default=OUT)
     args = p.parse_args()
-    settings = json.loads((args.run / "settings.json").read_text())
+    run = args.run.resolve()
+    rows = json.loads((run / "results.json").read_text())
+    settings = json.loads((run / "settings.json").read_text())
     config = EvaluationConfig()
     cfg = config.fusion_config
+    sources = {s["label"]: s["scene"] for s in settings["scenes"]}
+    name = run.relative_to(HERE.parent) if run.is_relative_to(HERE.parent) else run
     lines = [
         "# Fusion checks",
         "",
-        f"`python evaluation/fusion_checks.py {args.run.relative_to(HERE.parent) if args.run.is_relative_to(HERE.parent) else args.run}`"
-        f" (seed {settings['command_equivalent']['seed']}); ATE after SE(3) alignment, divided by dead reckoning's.",
+        f"`python evaluation/fusion_checks.py {name}` (seed {settings['command_equivalent']['seed']}).",
+        "ATE after SE(3) alignment divided by dead reckoning's (unaligned in brackets); iSAM2 - batch:",
+        "distance of the smoothed final poses; change: the largest relative change of any ATE when",
+        f"the estimates are perturbed by a relative {PERTURBATION:g}.",
         "",
     ]
-    header = None
-    rows = []
-    for path in sorted((args.run / "estimates").glob("*.json")):
-        scene, method = path.stem.split("__")
-        estimates = [ego_motion_from_json(d) for d in json.loads(path.read_text())]
-        valid = sum(e.valid for e in estimates)
-        if valid < 0.9 * len(estimates):
-            rows.append(f"| {scene} | {method} | {valid}/{len(estimates)} valid: not checked |")
-            continue
-        truth_tum = Trajectory.from_tum(args.run / "trajectories" / scene / f"{method}__ground_truth.tum")
-        source = {s["label"]: s["scene"] for s in settings["scenes"]}[scene]  # a name or a sequence folder
-        drive = open_drive(source, config.drive_config)
-        bounds = interval_bounds([e.time_s for e in estimates])
-        truth = Trajectory(bounds, drive.car.poses(bounds))
-        if not np.allclose(truth.positions, truth_tum.positions, atol=1e-4):
-            raise SystemExit(f"{scene}: the stored ground truth differs from the drive's; was the run made with defaults?")
-        imu = _imu(drive, bounds[0], bounds[-1], config.imu_rate_hz, config.seed, scene)
-        extrinsics = drive.config.mounting.pose
-        base = ates(estimates, truth, extrinsics, cfg, imu)
-        again = ates(perturbed(estimates, np.random.default_rng(0)), truth, extrinsics, cfg, imu)
-        dr = base[("dead-reckoning", "online")]
-        keys = [k for k in base if k[0] not in ("dead-reckoning", "isam2-vs-batch")]
-        if header is None:
-            header = (
-                "| scene | method | DR ATE m | "
-                + " | ".join(f"{b} {m}" for b, m in keys)
-                + " | iSAM2 - batch final m | max ATE change % |"
+    keys = [(r["fusion"], r["mode"]) for r in rows if r["scene"] == rows[0]["scene"] and r["method"] == rows[0]["method"]]
+    keys = [k for k in keys if k[0] != "dead-reckoning"]
+    lines += [
+        "| scene | method | valid | DR ATE m | " + " | ".join(f"{b} {m}" for b, m in keys) + " | iSAM2 - batch m | change % |",
+        "|" + "---|" * (6 + len(keys)),
+    ]
+    for scene in dict.fromkeys(r["scene"] for r in rows):
+        for method in dict.fromkeys(r["method"] for r in rows if r["scene"] == scene):
+            mine = {(r["fusion"], r["mode"]): r for r in rows if r["scene"] == scene and r["method"] == method}
+            dr = mine[("dead-reckoning", "online")]
+            if dr["valid_frames"] < 0.9 * dr["frames"] or dr["ate_m"] is None:
+                lines.append(f"| {scene} | {method} | {dr['valid_frames']}/{dr['frames']} | not checked (< 90 % valid) |")
+                continue
+            cells = []
+            for k in keys:
+                r = mine.get(k)
+                if r is None or r["ate_m"] is None:
+                    cells.append("-")
+                    continue
+                cells.append(f"{r['ate_m'] / dr['ate_m']:.3f} ({r['ate_unaligned_m'] / dr['ate_unaligned_m']:.2f})")
+            tdir = run / "trajectories" / scene
+            batch = Trajectory.from_tum(tdir / f"{method}__gtsam-batch__smoothed.tum")
+            isam = Trajectory.from_tum(tdir / f"{method}__gtsam-isam2__smoothed.tum")
+            gap = float(np.linalg.norm(batch.positions[-1] - isam.positions[-1]))
+            # Well posed: fuse slightly perturbed estimates again.
+            estimates = [ego_motion_from_json(d) for d in json.loads((run / "estimates" / f"{scene}__{method}.json").read_text())]
+            drive = open_drive(sources[scene], config.drive_config)
+            bounds = interval_bounds([e.time_s for e in estimates])
+            truth = Trajectory(bounds, drive.car.poses(bounds))
+            imu = _imu(drive, bounds[0], bounds[-1], config.imu_rate_hz, config.seed, scene)
+            steps = make_steps(perturbed(estimates, np.random.default_rng(0)), drive.config.mounting.pose, cfg)
+            change = 0.0
+            for backend in dict.fromkeys(b for b, _ in [("dead-reckoning", "online"), *keys]):
+                cls = backend_class(backend)
+                trajs = run_backend(steps, backend, initial_pose=truth.poses[0], imu=imu if cls.needs_imu else None, config=cfg)
+                for mode, traj in trajs.items():
+                    stored = mine[(backend, mode)]["ate_m"]
+                    change = max(change, abs(evo_ape(traj, truth, align=True) - stored) / stored * 100)
+            lines.append(
+                f"| {scene} | {method} | {dr['valid_frames']}/{dr['frames']} | {dr['ate_m']:.4f} | "
+                + " | ".join(cells) + f" | {gap:.2e} | {change:.3f} |"
             )
-            lines += [header, "|" + "---|" * (6 + len(keys) - 1)]
-        change = max(abs(again[k] - base[k]) / max(base[k], 1e-12) * 100 for k in base if k[0] != "isam2-vs-batch")
-        claims = any(e.valid and np.all(np.diag(e.covariance)[3:] < UNOBSERVED_VARIANCE / 10) for e in estimates)
-        cells = [f"{base[k] / dr:.3f}" for k in keys]
-        rows.append(
-            f"| {scene} | {method}{' (own rotation)' if claims else ''} | {dr:.3f} | " + " | ".join(cells)
-            + f" | {base[('isam2-vs-batch', 'final m')]:.4f} | {change:.3f} |"
-        )
-    text = "\n".join(lines + rows) + "\n"
+            print(lines[-1], flush=True)
+    text = "\n".join(lines) + "\n"
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "fusion_checks.md").write_text(text)
+    out = args.out / ("fusion_checks.md" if run == STORED.resolve() else f"fusion_checks_{run.name}.md")
+    out.write_text(text)
     print(text)
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":
