@@ -49,6 +49,7 @@ SECTIONS = {
     "bench-online": lambda: _read_tables(RESULTS / "bench_online.md"),
     "bench-fusion": lambda: _read_tables(RESULTS / "bench_fusion.md"),
     "fusion-checks": lambda: _read_tables(RESULTS / "fusion" / "fusion_checks.md"),
+    "fusion-checks-105": lambda: _read_tables(RESULTS / "fusion" / "fusion_checks_sequence_105.md"),
     "fusion-prior-sweep": lambda: _read_tables(RESULTS / "fusion" / "fusion_prior_sweep.md"),
 }
 """Section name -> function giving its text (None: leave the section as it is)."""

@@ -8,7 +8,8 @@ with the graph smoother (``gtsam-isam2``, smoothed) and the filter (``ekf``) for
 process noise is the car preset's (:meth:`radar_odom.fusion.VehicleDynamics.car`) times a
 factor from 1e-4 (a prior 100 times stiffer in standard deviation) to 1e2, with the car
 model on as in the main job. Prints and writes the ATE [m] of each, next to dead reckoning
-of the same steps, to ``evaluation/results/fusion/fusion_prior_sweep.md`` and draws
+of the same steps (``nan``: the back end failed, e.g. iSAM2 not converging), to
+``evaluation/results/fusion/fusion_prior_sweep.md`` and draws
 ``fusion_prior_sweep.png`` (ATE / dead-reckoning ATE against the factor; 1 is the default).
 """
 
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from radar_odom.errors import RadarOdomError
 from radar_odom.evaluate import DEFAULT_METHODS, EvaluationConfig, evaluate
 from radar_odom.executor import make_executor
 from radar_odom.fusion import FusionConfig, VehicleDynamics, VehicleModel
@@ -73,7 +75,11 @@ def main() -> None:
                 dr = run_backend(steps, "dead-reckoning", initial_pose=truth.poses[0], config=cfg)["online"]
                 row["dead-reckoning"] = evo_ape(dr, truth, align=True)
             for backend in BACKENDS:
-                trajs = run_backend(steps, backend, initial_pose=truth.poses[0], config=cfg)
+                try:
+                    trajs = run_backend(steps, backend, initial_pose=truth.poses[0], config=cfg)
+                except RadarOdomError:  # e.g. iSAM2 not converging under a far too stiff prior
+                    row[f"{backend}@{factor:g}"] = float("nan")
+                    continue
                 traj = trajs.get("smoothed", trajs.get("online"))
                 row[f"{backend}@{factor:g}"] = evo_ape(traj, truth, align=True)
     header = "| scene | method | dead reckoning | " + " | ".join(
