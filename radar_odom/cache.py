@@ -336,8 +336,10 @@ class ChunkCache:
         self.folder = Path(folder)
         if self.folder.exists() and not self.folder.is_dir():
             raise ConfigError(f"cache folder {self.folder}: it is a file, expected a folder (or a new name)")
+        if not self.folder.parent.is_dir():
+            raise ConfigError(f"cache folder {self.folder}: its parent {self.folder.parent} does not exist")
         try:
-            self.folder.mkdir(parents=True, exist_ok=True)
+            self.folder.mkdir(exist_ok=True)
         except OSError as exc:
             reason = exc.strerror or exc
             raise OutputError(f"cache folder {self.folder}: cannot create it ({reason})") from None

@@ -218,12 +218,20 @@ def _check_evaluate_out(out: str, overwrite: bool) -> None:
 
     from radar_odom.errors import ConfigError
 
+    from radar_odom.report import is_run_folder
+
     folder = Path(out).expanduser()
-    if not overwrite and folder.is_dir() and any(folder.iterdir()):
-        raise ConfigError(
-            f"--out {out} is not empty (files of an earlier run); expected a new or empty folder, "
-            "or --overwrite to replace it whole"
-        )
+    if folder.is_dir() and any(folder.iterdir()):
+        if not overwrite:
+            raise ConfigError(
+                f"--out {out} is not empty; expected a new or empty folder, or --overwrite to "
+                "replace an earlier run whole"
+            )
+        if not is_run_folder(folder):
+            raise ConfigError(
+                f"--out {out} holds files but no earlier run (no results.json and settings.json); "
+                "--overwrite replaces only an earlier run's folder"
+            )
 
 
 @contextmanager

@@ -309,11 +309,25 @@ def _check_output_folder(out: Path, overwrite: bool) -> None:
         raise ConfigError(f"output folder {out}: its parent {out.parent} does not exist")
     if out.exists() and not out.is_dir():
         raise ConfigError(f"output folder {out}: it is a file, expected a folder")
-    if not overwrite and out.is_dir() and any(out.iterdir()):
-        raise ConfigError(
-            f"output folder {out} is not empty (files of an earlier run); expected a new or empty "
-            "folder, or overwrite=True (radar-odom evaluate --overwrite) to replace it whole"
-        )
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise ConfigError(
+                f"output folder {out} is not empty; expected a new or empty folder, or "
+                "overwrite=True (radar-odom evaluate --overwrite) to replace an earlier run whole"
+            )
+        if not is_run_folder(out):
+            raise ConfigError(
+                f"output folder {out} holds files but no earlier run (no results.json and settings.json); "
+                "overwrite replaces only an earlier run's folder: expected a new, empty or earlier-run folder"
+            )
+
+
+def is_run_folder(folder: str | os.PathLike[str]) -> bool:
+    """True when ``folder`` holds the output of an earlier :func:`write_outputs` (its
+    ``results.json`` and ``settings.json``): the only kind of non-empty folder that
+    ``overwrite`` may replace."""
+    path = Path(folder)
+    return (path / "results.json").is_file() and (path / "settings.json").is_file()
 
 
 @contextmanager

@@ -182,3 +182,9 @@ def test_a_cache_dir_naming_a_file_is_a_config_error(tmp_path):
         evaluate(TINY, _Counting(), cache_dir=path)
     with pytest.raises(ConfigError, match="file"):
         ChunkCache(path, DIGEST)
+
+
+def test_a_cache_dir_whose_parent_is_missing_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        ChunkCache(tmp_path / "missing" / "cache", "digest")
+    assert not (tmp_path / "missing").exists()

@@ -197,3 +197,14 @@ def test_a_valid_estimate_whose_covariance_is_not_one_gets_a_clear_error(drive, 
     bad[7] = EgoMotion(e.time_s, e.velocity_mps, e.angular_velocity_radps, asym, e.n_detections, True)
     with pytest.raises(DataFormatError, match="not symmetric"):
         RadarOdometry(_Replay([]), "ekf" if backend == "gtsam-batch" else backend).register_estimate(bad[7], PERIOD_S)
+
+
+def test_a_valid_estimate_with_non_finite_numbers_gets_a_clear_error(drive):
+    truth_poses, estimates = drive
+    e = estimates[3]
+    nan_twist = EgoMotion(e.time_s, [np.nan, 1.0, 0.0], e.angular_velocity_radps, e.covariance, 5, True)
+    inf_cov = EgoMotion(e.time_s, e.velocity_mps, e.angular_velocity_radps, np.diag([np.inf] + [1e-4] * 5), 5, True)
+    zero_cov = EgoMotion(e.time_s, e.velocity_mps, e.angular_velocity_radps, np.zeros((6, 6)), 5, True)
+    for bad, match in ((nan_twist, "non-finite"), (inf_cov, "non-finite"), (zero_cov, "zero covariance")):
+        with pytest.raises(DataFormatError, match=match):
+            fuse(list(estimates[:3]) + [bad] + list(estimates[4:10]), "dead-reckoning")

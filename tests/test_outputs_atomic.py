@@ -205,3 +205,14 @@ def test_cli_second_run_with_overwrite_replaces_the_first_whole(tmp_path, capsys
     settings = json.loads((out / "settings.json").read_text())
     assert settings["command_equivalent"]["start_frame"] == 100
     assert siblings(tmp_path) == ["R"]
+
+
+def test_overwrite_replaces_only_an_earlier_run(one, tmp_path):
+    target = tmp_path / "data"
+    (target / "sub").mkdir(parents=True)
+    (target / "sub" / "important.txt").write_text("precious")
+    with pytest.raises(ConfigError, match="no earlier run"):
+        write_outputs(one, target, figures=False, overwrite=True)
+    assert (target / "sub" / "important.txt").read_text() == "precious"
+    assert main(_cli(target, "--methods", "kellner", "--overwrite")) == 2  # refused before running
+    assert (target / "sub" / "important.txt").read_text() == "precious"

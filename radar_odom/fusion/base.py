@@ -587,16 +587,30 @@ def _check_covariance(estimate: EgoMotion) -> NDArray[np.float64]:
             "is not symmetric"
         )
     eig = np.linalg.eigvalsh(sym)
-    if eig[0] < -_PSD_TOLERANCE * max(eig[-1], 0.0) or eig[-1] <= 0:
+    if eig[0] < -_PSD_TOLERANCE * max(eig[-1], 0.0):
         raise DataFormatError(
             f"fusion: the estimate at t = {estimate.time_s:.6f} s claims valid, but its covariance is "
             f"not positive semi-definite (eigenvalues {eig[0]:.3g} .. {eig[-1]:.3g}); expected a covariance"
+        )
+    if eig[-1] <= 0:
+        raise DataFormatError(
+            f"fusion: the estimate at t = {estimate.time_s:.6f} s claims valid with a zero covariance; "
+            "expected a covariance with at least one positive variance"
         )
     return sym
 
 
 def _is_valid(estimate: EgoMotion) -> bool:
-    return bool(estimate.valid and np.all(np.isfinite(estimate.twist)) and np.all(np.isfinite(estimate.covariance)))
+    """True for an estimate that claims something; a valid one with non-finite numbers is an error."""
+    if not estimate.valid:
+        return False
+    if not (np.all(np.isfinite(estimate.twist)) and np.all(np.isfinite(estimate.covariance))):
+        raise DataFormatError(
+            f"fusion: the estimate at t = {estimate.time_s:.6f} s claims valid but holds non-finite numbers "
+            "(NaN or inf in its twist or covariance); expected finite values (an unobserved component has a "
+            "large finite variance, e.g. 1e6), or valid=False"
+        )
+    return True
 
 
 class StepBuilder:
