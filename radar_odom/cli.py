@@ -213,25 +213,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _check_evaluate_out(out: str, overwrite: bool) -> None:
-    """Refuse a non-empty ``--out`` folder unless ``--overwrite`` (which replaces it whole)."""
-    from pathlib import Path
+    """Refuse an ``--out`` that cannot take the run before it starts (the one rule,
+    :func:`radar_odom.report.check_output_folder`)."""
+    from radar_odom.report import check_output_folder
 
-    from radar_odom.errors import ConfigError
-
-    from radar_odom.report import is_run_folder
-
-    folder = Path(out).expanduser()
-    if folder.is_dir() and any(folder.iterdir()):
-        if not overwrite:
-            raise ConfigError(
-                f"--out {out} is not empty; expected a new or empty folder, or --overwrite to "
-                "replace an earlier run whole"
-            )
-        if not is_run_folder(folder):
-            raise ConfigError(
-                f"--out {out} holds files but no earlier run (no results.json and settings.json); "
-                "--overwrite replaces only an earlier run's folder"
-            )
+    check_output_folder(out, overwrite, label=f"--out {out}", option="--overwrite")
 
 
 @contextmanager

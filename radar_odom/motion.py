@@ -24,6 +24,7 @@ __all__ = [
     "hat",
     "so3_exp",
     "so3_log",
+    "so3_right_jacobian",
     "se3_exp",
     "se3_log",
     "euler_to_rotation",
@@ -114,6 +115,30 @@ def so3_log(rotation: ArrayLike) -> NDArray[np.float64]:
             axis = -axis
         return theta * axis
     return theta / (2 * np.sin(theta)) * vee
+
+
+def so3_right_jacobian(phi: ArrayLike) -> NDArray[np.float64]:
+    """(3, 3) right Jacobian of the SO(3) exponential.
+
+    Parameters
+    ----------
+    phi : (3,) array
+        Rotation vector [rad].
+
+    Returns
+    -------
+    (3, 3) array
+        ``J_r(phi)`` with ``Exp(phi + d) ~= Exp(phi) Exp(J_r(phi) d)``.
+
+    Notes
+    -----
+    ``J_r = I - B [phi]_x + C [phi]_x^2`` with ``B = (1 - cos t) / t^2``,
+    ``C = (t - sin t) / t^3``, ``t = |phi|`` (Sola 2017, Eq. 183), series near ``t = 0``.
+    """
+    w = np.asarray(phi, dtype=np.float64)
+    _, b, c = _so3_coefficients(float(np.linalg.norm(w)))
+    k = hat(w)
+    return np.eye(3) - b * k + c * (k @ k)
 
 
 def se3_exp(twist: ArrayLike) -> NDArray[np.float64]:

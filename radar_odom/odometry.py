@@ -23,8 +23,8 @@ from numpy.typing import ArrayLike, NDArray
 from radar_odom.egomotion.base import EgoMotion, Estimator, make_estimator
 from radar_odom.errors import ConfigError, DataFormatError
 from radar_odom.frame import Frame
-from radar_odom.fusion.api import backend_class, make_backend
-from radar_odom.fusion.base import FusionConfig, OnlineBounds, PoseEstimate, StepBuilder, as_pose
+from radar_odom.fusion.api import backend_class, make_backend, online_trajectory
+from radar_odom.fusion.base import BACKENDS, FusionConfig, OnlineBounds, PoseEstimate, StepBuilder, as_pose
 from radar_odom.fusion.trajectory import Trajectory
 
 __all__ = ["OdometryUpdate", "RadarOdometry", "DEFAULT_LAG_S"]
@@ -97,7 +97,7 @@ class RadarOdometry:
             raise ConfigError(f"RadarOdometry: expected an estimator name or object with process_frame, got {estimator!r}")
         cls = backend_class(backend)
         if "online" not in cls.modes:
-            online = ", ".join(sorted(n for n, c in _registered().items() if "online" in c.modes))
+            online = ", ".join(sorted(n for n, c in BACKENDS.items() if "online" in c.modes))
             raise ConfigError(f"RadarOdometry: back end {backend!r} has no online mode; online back ends: {online}")
         self.config = config or FusionConfig()
         options: dict[str, Any] = {}
@@ -198,16 +198,6 @@ class RadarOdometry:
         """
         if not self.keep_history or not self._history or self._t0 is None:
             raise ConfigError("RadarOdometry.trajectory: expected keep_history=True and at least one frame")
-        times = np.array([self._t0] + [p.time_s for p in self._history])
-        poses = np.array([self._pose0] + [p.pose for p in self._history])
-        covs = None
-        if all(p.covariance is not None for p in self._history):
-            covs = np.array([self.config.initial_pose_std**2 * np.eye(6)] + [p.covariance for p in self._history])
-        bridged = np.array([False] + [p.bridged for p in self._history])
-        return Trajectory(times, poses, covs, f"online {self.backend.name}", bridged)
-
-
-def _registered() -> dict[str, type]:
-    from radar_odom.fusion.base import BACKENDS
-
-    return BACKENDS
+        return online_trajectory(
+            self._pose0, self._t0, self._history, self.config.initial_pose_std, f"online {self.backend.name}"
+        )

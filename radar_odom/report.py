@@ -45,6 +45,8 @@ __all__ = [
     "plot_scene",
     "plot_trajectories",
     "write_covariances",
+    "check_output_folder",
+    "is_run_folder",
 ]
 
 PAPER_TABLES: dict[str, dict[str, dict[str, float]]] = {
@@ -291,7 +293,7 @@ def write_outputs(
     the previous run under ``.<name>.replaced-*`` with no folder under the target name.
     """
     out = Path(out_dir)
-    _check_output_folder(out, overwrite)
+    check_output_folder(out, overwrite)
     with _staged_folder(out, overwrite) as stage:
         written = _write_into(result, stage, figures)
     return [out / p.relative_to(stage) for p in written]
@@ -303,22 +305,45 @@ _REPLACED = "replaced"
 """Middle part of the name of a replaced folder before its removal: ``.<name>.replaced-<random>``."""
 
 
-def _check_output_folder(out: Path, overwrite: bool) -> None:
-    """Refuse a target that cannot take a new run (see :func:`write_outputs`)."""
+def check_output_folder(
+    out: str | os.PathLike[str], overwrite: bool, label: str | None = None, option: str = "overwrite=True"
+) -> None:
+    """Refuse a target that cannot take a new run (see :func:`write_outputs`); the CLI calls
+    it before a long run so that the refusal comes first.
+
+    Parameters
+    ----------
+    out : path
+        The output folder.
+    overwrite : bool
+        Whether an earlier run's folder may be replaced.
+    label : str, optional
+        How the messages name the folder (default ``output folder <out>``; the CLI: ``--out <out>``).
+    option : str
+        How the messages name the overwrite switch (the CLI: ``--overwrite``).
+
+    Raises
+    ------
+    ConfigError
+        If the parent is missing, ``out`` is a file, or ``out`` is non-empty and either
+        ``overwrite`` is off or the folder holds no earlier run.
+    """
+    out = Path(out).expanduser()
+    name = label or f"output folder {out}"
     if not out.parent.is_dir():
-        raise ConfigError(f"output folder {out}: its parent {out.parent} does not exist")
+        raise ConfigError(f"{name}: its parent {out.parent} does not exist")
     if out.exists() and not out.is_dir():
-        raise ConfigError(f"output folder {out}: it is a file, expected a folder")
+        raise ConfigError(f"{name}: it is a file, expected a folder")
     if out.is_dir() and any(out.iterdir()):
         if not overwrite:
             raise ConfigError(
-                f"output folder {out} is not empty; expected a new or empty folder, or "
-                "overwrite=True (radar-odom evaluate --overwrite) to replace an earlier run whole"
+                f"{name} is not empty; expected a new or empty folder, or {option} to replace an "
+                "earlier run whole"
             )
         if not is_run_folder(out):
             raise ConfigError(
-                f"output folder {out} holds files but no earlier run (no results.json and settings.json); "
-                "overwrite replaces only an earlier run's folder: expected a new, empty or earlier-run folder"
+                f"{name} holds files but no earlier run (no results.json and settings.json); {option} "
+                "replaces only an earlier run's folder: expected a new, empty or earlier-run folder"
             )
 
 
@@ -364,7 +389,7 @@ def _staged_folder(out: Path, overwrite: bool) -> Iterator[Path]:
             raise OutputError(
                 f"output folder {out}: cannot write ({_describe(exc)}); the previous folder, if any, is kept"
             ) from None
-        _check_output_folder(out, overwrite)  # again: another run may have filled it meanwhile
+        check_output_folder(out, overwrite)  # again: another run may have filled it meanwhile
         _swap_into_place(stage, out)
     finally:
         shutil.rmtree(stage, ignore_errors=True)  # gone already after a successful swap

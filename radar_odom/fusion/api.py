@@ -10,10 +10,10 @@ from numpy.typing import ArrayLike
 
 from radar_odom.egomotion.base import EgoMotion
 from radar_odom.errors import ConfigError
-from radar_odom.fusion.base import BACKENDS, FusionBackend, FusionConfig, RadarStep, as_pose, make_steps
+from radar_odom.fusion.base import BACKENDS, FusionBackend, FusionConfig, PoseEstimate, RadarStep, as_pose, make_steps
 from radar_odom.fusion.trajectory import Trajectory
 
-__all__ = ["fuse", "fuse_modes", "make_backend", "run_backend"]
+__all__ = ["fuse", "fuse_modes", "make_backend", "online_trajectory", "run_backend"]
 
 MODES = ("online", "smoothed")
 """What a back end can give: the newest pose after each step (causal), or every pose from all steps."""
@@ -145,16 +145,43 @@ def run_backend(
         if "online" in wanted and cls.modes == ("online",):
             out["online"] = full  # an online-only back end's trajectory is its online poses
     if "online" in wanted and "online" not in out:
-        first = as_pose("initial_pose", initial_pose)
-        times = np.array([steps[0].t_start_s] + [p.time_s for p in online])
-        poses = np.array([first] + [p.pose for p in online])
-        covs = None
-        if all(p.covariance is not None for p in online):
-            cov0 = (config or FusionConfig()).initial_pose_std ** 2 * np.eye(6)
-            covs = np.array([cov0] + [p.covariance for p in online])
-        bridged = np.array([False] + [p.bridged for p in online])
-        out["online"] = Trajectory(times, poses, covs, backend, bridged)
+        cfg = config or FusionConfig()
+        out["online"] = online_trajectory(
+            as_pose("initial_pose", initial_pose), steps[0].t_start_s, online, cfg.initial_pose_std, backend
+        )
     return {m: out[m] for m in wanted}
+
+
+def online_trajectory(
+    initial_pose: np.ndarray, t_start_s: float, poses: Sequence[PoseEstimate], initial_pose_std: float, name: str
+) -> Trajectory:
+    """The online trajectory: the initial pose, then each pose as a back end returned it.
+
+    Parameters
+    ----------
+    initial_pose : (4, 4) array
+        Body-to-world pose at ``t_start_s``.
+    t_start_s : float
+        Start of the first step [s].
+    poses : sequence of PoseEstimate
+        What ``add`` returned, step by step.
+    initial_pose_std : float
+        Standard deviation of the initial pose [m, rad] (its covariance).
+    name : str
+        Name stored in the trajectory.
+
+    Returns
+    -------
+    Trajectory
+        ``len(poses) + 1`` poses; covariances when every pose has one.
+    """
+    times = np.array([t_start_s] + [p.time_s for p in poses])
+    matrices = np.array([initial_pose] + [p.pose for p in poses])
+    covs = None
+    if all(p.covariance is not None for p in poses):
+        covs = np.array([initial_pose_std**2 * np.eye(6)] + [p.covariance for p in poses])
+    bridged = np.array([False] + [p.bridged for p in poses])
+    return Trajectory(times, matrices, covs, name, bridged)
 
 
 def fuse_modes(

@@ -214,7 +214,8 @@ class FusionConfig:
     ``cauchy``. Huber by default: per-frame estimates have heavier tails than their claimed
     covariances (cells holding several scatterers, wrong integer cycles), and a quadratic
     loss lets one confident outlier bend the whole smoothed trajectory; Huber costs about 5 %
-    of efficiency on Gaussian data (``evaluation/fusion_checks.py`` shows both)."""
+    of efficiency on Gaussian data. ``tests/test_fusion_backends.py`` compares the losses on
+    a drive with outliers."""
     robust_k: float = 1.345
     """Tuning constant of the robust loss (in standard deviations)."""
     bridge_inflation: float = 10.0

@@ -69,7 +69,7 @@ from radar_odom.fusion.base import FusionConfig, PoseEstimate, RadarStep, Vehicl
 from radar_odom.fusion.ekf import GateResult, innovation_gate, observed_components
 from radar_odom.fusion.imu import ImuMeasurements, ImuNoise
 from radar_odom.fusion.trajectory import Trajectory
-from radar_odom.motion import hat, so3_exp, so3_log
+from radar_odom.motion import hat, so3_exp, so3_log, so3_right_jacobian
 
 __all__ = [
     "ImuState",
@@ -98,36 +98,8 @@ P_, V_, TH, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(
 _INITIAL_VELOCITY_INFLATION = 10.0
 """Factor on the first step's body-velocity covariance for the initial velocity: the same
 radar estimate also updates the filter at the step's midpoint, so it must not count twice."""
-_SMALL_ANGLE_RAD = 1e-6
-"""Below this rotation angle [rad] the SO(3) right Jacobian uses its series."""
 _COVERAGE_TOLERANCE_S = 1e-9
 """Slack on the IMU's time coverage of a step [s] (rounding of boundary times)."""
-
-
-def so3_right_jacobian(phi: ArrayLike) -> NDArray[np.float64]:
-    """(3, 3) right Jacobian of the SO(3) exponential.
-
-    Parameters
-    ----------
-    phi : (3,) array
-        Rotation vector [rad].
-
-    Returns
-    -------
-    (3, 3) array
-        ``J_r(phi)`` with ``Exp(phi + d) ~= Exp(phi) Exp(J_r(phi) d)``.
-
-    Notes
-    -----
-    ``J_r = I - (1 - cos t) / t^2 [phi]_x + (t - sin t) / t^3 [phi]_x^2``, ``t = |phi|``
-    (Sola 2017, Eq. 183); ``I - [phi]_x / 2 + [phi]_x^2 / 6`` near ``t = 0``.
-    """
-    w = np.asarray(phi, dtype=np.float64)
-    t = float(np.linalg.norm(w))
-    k = hat(w)
-    if t < _SMALL_ANGLE_RAD:
-        return np.eye(3) - k / 2 + (k @ k) / 6
-    return np.eye(3) - (1 - np.cos(t)) / t**2 * k + (t - np.sin(t)) / t**3 * (k @ k)
 
 
 @dataclass(frozen=True, eq=False)

@@ -58,9 +58,9 @@ _LM_MAX_ITERATIONS = 100
 _LM_RELATIVE_TOL = 1e-12
 _ISAM2_RELINEARIZE_THRESHOLD = 1e-5
 """Relinearise a pose once its update exceeds this [m, rad]. Small enough that the robust (Huber)
-weights and Jacobians follow the solution: with 1e-3 the smoothed solution stalled 8 cm from
-the batch optimum on a 400-frame drive; with 1e-5 it is within 0.3 mm (and the online poses
-gain as much)."""
+weights and Jacobians follow the solution: with 1e-3 the smoothed solution stalled centimetres
+from the batch optimum on a 400-frame drive (an experiment not kept in the repository);
+``evaluation/fusion_checks.py`` prints the gap of the stored runs at 1e-5."""
 
 
 def X(k: int) -> int:
