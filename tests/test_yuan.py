@@ -134,8 +134,13 @@ def test_a_mover_aliased_onto_the_static_pattern_is_caught():
     r = YuanEstimator().process_frame(frame)
     ev, _ = _errors(r, motion)
     assert r.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev
-    loose = YuanEstimator(doppler_gate_mps=10.0).process_frame(frame)
-    assert np.max(np.abs(_errors(loose, motion)[0])) > 2 * np.max(np.abs(ev))
+    # On the first group's coarse bins (the paper's detection) it is the per-cell gate that
+    # catches the mover: without it the error grows.
+    short = YuanEstimator(span_detection=False).process_frame(frame)
+    ev_short = _errors(short, motion)[0]
+    assert short.valid and np.all(np.abs(ev_short) < 0.01 * PERIOD_MPS), ev_short
+    loose = YuanEstimator(doppler_gate_mps=10.0, span_detection=False).process_frame(frame)
+    assert np.max(np.abs(_errors(loose, motion)[0])) > 2 * np.max(np.abs(ev_short))
 
 
 def test_conjugate_convention_is_read_as_named(case_a):
@@ -243,13 +248,22 @@ def test_auto_window_in_a_dense_scene():
     point = CASES["B"].points[2]
     assert point.label == "40%"
     frame, motion = simulate_trial(TrialSpec(0, 2, 1, point, RADAR, ("yuan",)))
+    from radar_odom.egomotion.yuan import _velocity_spread
+
     auto = YuanEstimator().process_frame(frame)
     hann = YuanEstimator(window="hann").process_frame(frame)
-    assert auto.valid and auto.diagnostics["window"] == "none"
-    err_auto = np.max(np.abs(_errors(auto, motion)[0]))
-    err_hann = np.max(np.abs(_errors(hann, motion)[0])) if hann.valid else np.inf
-    assert err_auto < 0.05 * PERIOD_MPS
-    assert err_auto < err_hann
+    none = YuanEstimator(window="none").process_frame(frame)
+    assert auto.valid and hann.valid and none.valid
+    # auto returns the window whose fit claims the smaller spread, and widens its covariance
+    # by the two windows' disagreement.
+    chosen, other = (none, hann) if _velocity_spread(none) < _velocity_spread(hann) else (hann, none)
+    assert auto.diagnostics["window"] == chosen.diagnostics["window"]
+    np.testing.assert_array_equal(auto.velocity_mps, chosen.velocity_mps)
+    d = chosen.velocity_mps - other.velocity_mps
+    np.testing.assert_allclose(auto.covariance[:3, :3], chosen.covariance[:3, :3] + np.outer(d, d) / 2, rtol=1e-12)
+    ev = _errors(auto, motion)[0]
+    assert np.max(np.abs(ev)) < 0.05 * PERIOD_MPS
+    assert ev @ np.linalg.solve(auto.covariance[:3, :3], ev) < chi2.ppf(0.999, 3)
 
 
 def test_invalid_result_json_says_why(case_a):

@@ -610,7 +610,9 @@ _MAX_SCALLOPING_POWER_LOSS = 0.405
 """Power of a rectangular-window DFT peak half a bin off (-3.92 dB)."""
 
 
-def suppress_sidelobes(detections: Detections, n_doppler: int, margin_db: float = 3.0) -> Detections:
+def suppress_sidelobes(
+    detections: Detections, n_doppler: int, margin_db: float = 3.0, n_range: int | None = None
+) -> Detections:
     """Drop detections that can be sidelobes of stronger ones (rectangular window).
 
     Without a window, a strong scatterer's range and Doppler sidelobes (-13.3 dB, then
@@ -629,6 +631,10 @@ def suppress_sidelobes(detections: Detections, n_doppler: int, margin_db: float 
         Doppler bins (the axis is circular).
     margin_db : float
         How far above the envelope a detection still counts as a possible sidelobe [dB].
+    n_range : int, optional
+        Range bins of the map: the fast-time DFT is circular too, so a strong near scatterer's
+        sidelobes reappear at the far end of the range axis (complex samples); None measures
+        range distances without wrapping.
 
     Returns
     -------
@@ -641,6 +647,8 @@ def suppress_sidelobes(detections: Detections, n_doppler: int, margin_db: float 
     m = detections.range_bins
     n = detections.doppler_bins
     dm = np.abs(m[:, None] - m[None, :])
+    if n_range is not None:
+        dm = np.minimum(dm, n_range - dm)
     dn = np.abs(n[:, None] - n[None, :])
     dn = np.minimum(dn, n_doppler - dn)
     along = np.where(dm <= 1, dn, np.where(dn <= 1, dm, 0)).astype(np.float64)  # distance along the sidelobe axis

@@ -25,6 +25,7 @@ __all__ = [
     "reference_spectrum",
     "cells_at",
     "interpolate_peaks",
+    "values_at_frequency",
     "effective_carrier_hz",
     "signed_doppler_bins",
     "doppler_bin_to_velocity",
@@ -354,25 +355,72 @@ def interpolate_peaks(
     r_minus, r_plus = at(r_minus, n), at(r_plus, n)
     d_minus, d_plus = at(r_centre, n - 1), at(r_centre, n + 1)
 
-    def offset(minus: NDArray, plus: NDArray, size: int) -> NDArray[np.float64]:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if window == "none":
-                num = np.real(np.sum(np.conj(x0) * (minus - plus), axis=1))
-                den = np.real(np.sum(np.conj(x0) * (2 * x0 - minus - plus), axis=1))
-                delta = np.where(den != 0, num / den, 0.0) * (np.tan(np.pi / size) / (np.pi / size))
-            elif window == "hann":
-                num = 2 * np.real(np.sum(np.conj(x0) * (minus - plus), axis=1))
-                den = np.real(np.sum(np.conj(x0) * (2 * x0 - minus - plus), axis=1))
-                delta = np.where(den != 0, num / den, 0.0)
-            else:
-                lm, l0, lp = (np.log(np.sum(np.abs(v) ** 2, axis=1) + 1e-300) for v in (minus, x0, plus))
-                den = lm - 2 * l0 + lp
-                delta = np.where(den != 0, 0.5 * (lm - lp) / den, 0.0)
-        return np.clip(np.nan_to_num(delta), -0.5, 0.5)
+    return m + _sub_bin_offset(x0, r_minus, r_plus, n_b, window), np.asarray(
+        doppler_bins, dtype=np.float64
+    ) + _sub_bin_offset(x0, d_minus, d_plus, length, window), np.ascontiguousarray(x0)
 
-    return m + offset(r_minus, r_plus, n_b), np.asarray(doppler_bins, dtype=np.float64) + offset(
-        d_minus, d_plus, length
-    ), np.ascontiguousarray(x0)
+
+def _sub_bin_offset(
+    x0: NDArray[np.complexfloating], minus: NDArray[np.complexfloating], plus: NDArray[np.complexfloating],
+    size: int, window: WindowName,
+) -> NDArray[np.float64]:
+    """Sub-bin offset of a peak from its value and its two neighbours along one axis (k, n_v)
+    each, combined over the channels: Jacobsen with Candan's correction without a window, the
+    exact two-neighbour formula under a periodic Hann window, a Gaussian fit otherwise; in
+    [-1/2, 1/2] (docs/method.md, Eq. (M20))."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if window == "none":
+            num = np.real(np.sum(np.conj(x0) * (minus - plus), axis=1))
+            den = np.real(np.sum(np.conj(x0) * (2 * x0 - minus - plus), axis=1))
+            delta = np.where(den != 0, num / den, 0.0) * (np.tan(np.pi / size) / (np.pi / size))
+        elif window == "hann":
+            num = 2 * np.real(np.sum(np.conj(x0) * (minus - plus), axis=1))
+            den = np.real(np.sum(np.conj(x0) * (2 * x0 - minus - plus), axis=1))
+            delta = np.where(den != 0, num / den, 0.0)
+        else:
+            lm, l0, lp = (np.log(np.sum(np.abs(v) ** 2, axis=1) + 1e-300) for v in (minus, x0, plus))
+            den = lm - 2 * l0 + lp
+            delta = np.where(den != 0, 0.5 * (lm - lp) / den, 0.0)
+    return np.clip(np.nan_to_num(delta), -0.5, 0.5)
+
+
+def values_at_frequency(
+    profiles: NDArray[np.complexfloating],
+    range_bins: ArrayLike,
+    doppler_bins: ArrayLike,
+    window: WindowName = "none",
+) -> tuple[NDArray[np.float64], NDArray[np.complex64]]:
+    """Cells' values at given (fractional) Doppler bins and their sub-bin range bins.
+
+    The slow-time transform of :func:`cells_at` evaluated at each cell's own frequency (a
+    Doppler bin measured on a longer group, rescaled to this group's length), so that a
+    group's value follows the scatterer the long group resolved, not the bin grid of the
+    short one; the range bin is refined from the neighbouring range bins at the same
+    frequency as in :func:`interpolate_peaks`.
+
+    Parameters
+    ----------
+    profiles : (n_virtual, length, n_samples) complex array
+        From :func:`range_profiles`.
+    range_bins : (k,) int array
+        Range bins of the cells.
+    doppler_bins : (k,) float array
+        Doppler bins on this group's local chirp index (any real value).
+    window : str
+        Slow-time window of the group.
+
+    Returns
+    -------
+    range_bins : (k,) float array
+        Sub-bin range bins.
+    values : (k, n_virtual) complex64 array
+        The cells' values at their integer range bin and given Doppler bin.
+    """
+    n_b = profiles.shape[2]
+    m = np.asarray(range_bins, dtype=np.int64)
+    x0 = cells_at(profiles, m, doppler_bins, window)
+    minus, plus = cells_at(profiles, m - 1, doppler_bins, window), cells_at(profiles, m + 1, doppler_bins, window)
+    return m + _sub_bin_offset(x0, minus, plus, n_b, window), x0
 
 
 def effective_carrier_hz(radar: RadarConfig, range_m: ArrayLike, window: WindowName = "none") -> NDArray[np.float64]:

@@ -35,7 +35,13 @@ from numpy.typing import NDArray
 from radar_odom.array import ArrayGeometry
 from radar_odom.dsp.angles import AngleConfig, LinearArrayPlane, estimate_angles, linear_array_plane, steering_vectors
 from radar_odom.dsp.cfar import CfarConfig, ca_cfar_2d, os_cfar_2d, suppress_sidelobes
-from radar_odom.dsp.range_doppler import effective_carrier_hz, interpolate_peaks, range_profiles, reference_spectrum
+from radar_odom.dsp.range_doppler import (
+    effective_carrier_hz,
+    interpolate_peaks,
+    range_profiles,
+    reference_spectrum,
+    values_at_frequency,
+)
 from radar_odom.egomotion.base import UNOBSERVED_VARIANCE, EgoMotion, build_config, register_estimator
 from radar_odom.egomotion.robust import RobustFit, plain_linear_fit, robust_linear_fit
 from radar_odom.egomotion.rotation import direction_rate_system, kabsch, skew
@@ -152,11 +158,21 @@ class YuanConfig:
     residual video phase lowers by ``mu tau`` (8.3 MHz at 20 m)."""
     time_alignment: bool = True
     """Use the mean of the two groups' directions (the phase measures the midpoint)."""
+    span_detection: bool = True
+    """Detect and measure the cells on one long group of every chirp the two groups span (the
+    finer Doppler bins separate scatterers that share a short group's bin), the groups'
+    values taken at each cell's own frequency (see :attr:`CellConfig.span_detection`);
+    False: detect on the first group (the paper)."""
     robust: bool = True
     """Robust fits (RANSAC / least median of squares, then least squares on inliers);
     False: plain least squares over all cells."""
     coarse_threshold_mps: float = 0.3
-    """RANSAC inlier threshold of the Doppler-bin velocity fit [m/s]."""
+    """RANSAC inlier threshold of the Doppler-bin velocity fit [m/s], at most
+    ``coarse_threshold_bins`` of the detection group's Doppler bin."""
+    coarse_threshold_bins: float = 0.2
+    """The same threshold as a share of the detection group's Doppler bin (0.3 m/s is a fifth
+    of a 64-chirp bin on the built-in radar; the 256-chirp long group's bins are four times
+    finer, and so are its values)."""
     doppler_gate_mps: float = 0.15
     """A cell is used only when its phase-difference value of u . v lies within this of the
     one from its own interpolated Doppler bin (a tenth of a 64-chirp bin)."""
@@ -263,7 +279,9 @@ class YuanConfig:
             raise ConfigError(
                 f"YuanConfig.plane_min_inlier_fraction must be in [0, 1], got {self.plane_min_inlier_fraction!r}"
             )
-        for name in ("rate_prior_std_radps", "cell_floor_mps", "common_error_mps", "doppler_bias_mps"):
+        for name in (
+            "rate_prior_std_radps", "cell_floor_mps", "common_error_mps", "doppler_bias_mps", "coarse_threshold_bins",
+        ):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not value >= 0:
                 raise ConfigError(f"YuanConfig.{name} must be a non-negative number, got {value!r}")
@@ -302,6 +320,7 @@ class YuanConfig:
             transmitter_correction=self.transmitter_correction,
             carrier_correction=self.carrier_correction,
             time_alignment=self.time_alignment,
+            span_detection=self.span_detection,
         )
 
     def groups(self, n_chirps: int) -> tuple[int, int]:
@@ -407,6 +426,12 @@ class CellConfig:
     """Scale each cell's angles by its effective carrier (residual video phase)."""
     time_alignment: bool = True
     """Direction of a cell: the mean of its groups' directions (else the first group's)."""
+    span_detection: bool = True
+    """With several groups: detect the cells, and measure their range, Doppler bin and
+    direction, on one long group of every chirp from the first group's start to the last
+    group's end; each group's values are taken at the cell's own (long-group) frequency. A
+    long group's finer Doppler bins separate scatterers that share a short group's bin, so
+    dense scenes give more cells that hold one scatterer (docs/method.md section 4.5)."""
 
     def __post_init__(self) -> None:
         if self.window not in ("none", "hann"):
@@ -584,8 +609,18 @@ def _measure_cells(
         reason = "collinear: no 3-D directions" if need == 2 else "at one point: no direction"
         raise CellExtractionError(f"the live channels are {reason}", 0)
 
-    # 1-2. Range-Doppler spectra of the groups (Eq. 13), fast time for every channel.
-    profiles = [range_profiles(cube, radar, start, length, cfg.window) for start in starts]
+    # 1-2. Range-Doppler spectra of the groups (Eq. 13), fast time for every channel. With
+    # ``span_detection`` the cells are detected and measured on the one long group of every
+    # chirp the groups span (their fast-time transforms are slices of its own).
+    span = cfg.span_detection and len(starts) > 1
+    if span:
+        span_length = starts[-1] + length - starts[0]
+        long_profiles = range_profiles(cube, radar, starts[0], span_length, cfg.window)
+        profiles = [long_profiles[:, s - starts[0] : s - starts[0] + length, :] for s in starts]
+        detect_profiles, detect_length = long_profiles, span_length
+    else:
+        profiles = [range_profiles(cube, radar, start, length, cfg.window) for start in starts]
+        detect_profiles, detect_length = profiles[0], length
     # A non-finite sample spreads over every range bin of its chirp: bin 0 shows it.
     if not all(np.all(np.isfinite(prof[:, :, 0])) for prof in profiles):
         raise CellExtractionError("non-finite samples in the chirp groups", 0)
@@ -594,9 +629,11 @@ def _measure_cells(
     # 3. CFAR on the first group's power, one synthetic target per cell: CA-CFAR on the
     # reference channel (the paper), or OS-CFAR on the power summed over the live channels.
     if cfg.detection == "summed-os":
-        power = _fold_sum([np.abs(reference_spectrum(profiles[0], c, cfg.window)) ** 2 for c in range(cube.shape[0])])
+        power = _fold_sum(
+            [np.abs(reference_spectrum(detect_profiles, c, cfg.window)) ** 2 for c in range(cube.shape[0])]
+        )
     else:
-        power = np.abs(reference_spectrum(profiles[0], 0, cfg.window)) ** 2
+        power = np.abs(reference_spectrum(detect_profiles, 0, cfg.window)) ** 2
     power[: 1 if cfg.window == "none" else 2, :] = 0.0  # DC leakage, not a scatterer
     if cfg.detection == "summed-os":
         det = os_cfar_2d(power, cfg.cfar, n_integrated=int(cube.shape[0]))
@@ -605,44 +642,67 @@ def _measure_cells(
     if len(det):  # cells far below the strongest are leakage of the spectra, not scatterers
         det = det.subset(det.power >= det.power[0] * 10 ** (-cfg.dynamic_range_db / 10))
     if cfg.sidelobe_margin_db is not None and cfg.window == "none":  # drop copies of strong cells
-        det = suppress_sidelobes(det, length, cfg.sidelobe_margin_db)
+        det = suppress_sidelobes(det, detect_length, cfg.sidelobe_margin_db, n_range=power.shape[0])
     m, n = det.range_bins[: cfg.max_detections], det.doppler_bins[: cfg.max_detections]
     clock.lap("cfar")
     if m.size < cfg.min_detections:
         raise CellExtractionError(f"{m.size} detections, fewer than {cfg.min_detections}", int(m.size))
 
     # Sub-bin range and Doppler of each cell in every group, and the cells' channel values.
-    peaks = [interpolate_peaks(prof, m, n, cfg.window) for prof in profiles]
-    rbs = [p[0] for p in peaks]
-    zs = [p[2] for p in peaks]
-    signed_db = _fold_sum([p[1] for p in peaks]) / len(peaks)
-    signed_db = np.where(signed_db >= length / 2, signed_db - length, signed_db)
-    coarse = -signed_db * radar.velocity_resolution_mps(length)  # u . v = -dR/dt
+    if span:
+        # Each group's values at the cell's own frequency, measured on the long group (finer
+        # Doppler bins separate scatterers that share a short group's bin).
+        long_rb, long_db, long_z = interpolate_peaks(detect_profiles, m, n, cfg.window)
+        signed_db = np.where(long_db >= span_length / 2, long_db - span_length, long_db)
+        coarse = -signed_db * radar.velocity_resolution_mps(span_length)  # u . v = -dR/dt
+        at = [values_at_frequency(prof, m, long_db * (length / span_length), cfg.window) for prof in profiles]
+        rbs, zs = [a[0] for a in at], [a[1] for a in at]
+    else:
+        peaks = [interpolate_peaks(prof, m, n, cfg.window) for prof in profiles]
+        rbs = [p[0] for p in peaks]
+        zs = [p[2] for p in peaks]
+        signed_db = _fold_sum([p[1] for p in peaks]) / len(peaks)
+        signed_db = np.where(signed_db >= length / 2, signed_db - length, signed_db)
+        coarse = -signed_db * radar.velocity_resolution_mps(length)  # u . v = -dR/dt
     clock.lap("cells")
     if array.channel_calibration is not None:  # recorded = ideal x gain
         zs = [z / array.channel_calibration.astype(np.complex64) for z in zs]
+        if span:
+            long_z = long_z / array.channel_calibration.astype(np.complex64)
     if array.is_tdm:  # each channel's slot adds the Doppler phase of its time offset
         comp = np.exp(-4j * np.pi / radar.wavelength_m * np.outer(coarse, array.channel_time_offsets_s))
         zs = [z * comp for z in zs]
+        if span:
+            long_z = long_z * comp
 
-    # 4. Angles per cell in every group (Eq. 22-24).
+    # 4. Angles per cell in every group (Eq. 22-24), and on the long group.
     dirs = [estimate_angles(z, array, radar.wavelength_m, cfg.angles).directions for z in zs]
+    long_dir = estimate_angles(long_z, array, radar.wavelength_m, cfg.angles).directions if span else None
     clock.lap("angles")
     ok = np.all(np.isfinite(dirs[0]), axis=1)
-    for d in dirs[1:]:
+    for d in dirs[1:] + ([long_dir] if span else []):
         ok = ok & np.all(np.isfinite(d), axis=1)
     ok = ok & (rbs[0] > 0.5)
     # A cell holding several scatterers fits one plane wave badly: its beam-fit loss
-    # 1 - |Y^H Z|^2 / (n |Z|^2) is large (noise alone gives about 1 / SNR).
+    # 1 - |Y^H Z|^2 / (n |Z|^2) is large (noise alone gives about 1 / SNR). With the long
+    # group, its values decide (a short group's values at the cell's frequency still carry
+    # the leakage of neighbours the long group resolves).
     snr = 10 ** (det.snr_db[: m.size] / 10)
-    loss = 1 - np.minimum.reduce([_beam_fit(z, d, array, radar) for z, d in zip(zs, dirs)])
+    if span:
+        loss = 1 - _beam_fit(long_z, long_dir, array, radar)
+    else:
+        loss = 1 - np.minimum.reduce([_beam_fit(z, d, array, radar) for z, d in zip(zs, dirs)])
     if cfg.max_fit_loss is not None:
         ok &= loss <= np.maximum(cfg.max_fit_loss, 5.0 / np.maximum(snr, 1e-12))
     if np.count_nonzero(ok) < cfg.min_detections:
         raise CellExtractionError("too few cells with valid angles", int(np.count_nonzero(ok)))
     m, n, coarse = m[ok], n[ok], coarse[ok]
     rbs, zs, dirs = [rb[ok] for rb in rbs], [z[ok] for z in zs], [d[ok] for d in dirs]
-    ranges = _fold_sum(rbs) / len(rbs) * radar.range_resolution_m
+    if span:
+        long_rb, long_dir = long_rb[ok], long_dir[ok]
+        ranges = long_rb * radar.range_resolution_m
+    else:
+        ranges = _fold_sum(rbs) / len(rbs) * radar.range_resolution_m
     # Each cell's phases scale with its effective carrier (residual video phase included).
     # (the carrier at the sampled window's centre, :attr:`RadarConfig.sampled_carrier_hz`,
     # when the residual video phase is not corrected).
@@ -651,6 +711,8 @@ def _measure_cells(
     )
     wavelengths = SPEED_OF_LIGHT_MPS / carrier
     dirs = [_rescale_directions(d, radar.sampled_carrier_hz / carrier, array) for d in dirs]
+    if span:
+        long_dir = _rescale_directions(long_dir, radar.sampled_carrier_hz / carrier, array)
 
     # Geometry of each cell, referred to the origin: the scatterer that reproduces each
     # group's fitted direction and range through the real apertures, and at the groups' mean
@@ -665,7 +727,10 @@ def _measure_cells(
         centre = np.zeros(3)
     group_ranges = [np.linalg.norm(p, axis=1) for p in points]
     dirs = [p / r[:, None] for p, r in zip(points, group_ranges)]
-    mid = _fold_sum(points) / len(points)
+    if span:  # the long group is centred on the groups' mean time
+        mid = locate_scatterers(long_dir, ranges, tx, rx) if cfg.phase_centre_correction else long_dir * ranges[:, None]
+    else:
+        mid = _fold_sum(points) / len(points)
     u = mid if cfg.time_alignment else dirs[0].copy()
     u = u / np.linalg.norm(u, axis=1, keepdims=True)
     ranges = np.linalg.norm(mid, axis=1)
@@ -797,7 +862,12 @@ class YuanEstimator:
             return first
         if not first.valid:
             return second
-        chosen, other = (second, first) if _velocity_spread(second) < _velocity_spread(first) else (first, second)
+        # An estimate whose phase velocity agreed with its Doppler one beats one that fell back
+        # to the Doppler bins (its own data disagreed with itself); then the smaller spread.
+        def rank(result: EgoMotion) -> tuple[bool, float]:
+            return result.diagnostics.get("velocity_source") == "doppler", _velocity_spread(result)
+
+        chosen, other = (second, first) if rank(second) < rank(first) else (first, second)
         return _with_disagreement(chosen, other)
 
     def _estimate(self, frame: Frame, cfg: YuanConfig) -> EgoMotion:
@@ -829,9 +899,9 @@ class YuanEstimator:
         except CellExtractionError as exc:
             return EgoMotion.invalid(t_mid, exc.n_detections, str(exc), self.name)
         m, n = cells.range_bins, cells.doppler_bins
-        rb0, rb1 = cells.group_ranges_m  # from the origin [m]
-        z0, z1 = cells.values
-        dirs0, dirs1 = cells.group_directions
+        rb0, rb1 = cells.group_ranges_m[0], cells.group_ranges_m[-1]  # from the origin [m]
+        z0, z1 = cells.values[0], cells.values[-1]
+        dirs0, dirs1 = cells.group_directions[0], cells.group_directions[-1]
         coarse, ranges, wavelengths = cells.coarse_mps, cells.ranges_m, cells.wavelengths_m
         arms, u, u_eff = cells.rotation_arms_m, cells.directions, cells.effective_directions
         rng = np.random.default_rng(cfg.seed)
@@ -839,7 +909,12 @@ class YuanEstimator:
         try:
             # 6a. Coarse velocity from the Doppler bins: fixes the integer cycles.
             a_all = _observed(u_eff, basis_v)
-            coarse_fit = self._fit(a_all[:, None, :], coarse[:, None], rng, a_all.shape[1], 1.0, cfg.coarse_threshold_mps)
+            # Its inlier threshold: coarse_threshold_mps, at most coarse_threshold_bins of the
+            # detection group's Doppler bin (a long group's finer bins give finer values, and
+            # a loose threshold lets a wrong velocity along a weakly observed direction win).
+            detect_length = u1 + cfg.group_length - u0 if cfg.span_detection else cfg.group_length
+            coarse_threshold = min(cfg.coarse_threshold_mps, cfg.coarse_threshold_bins * radar.velocity_resolution_mps(detect_length))
+            coarse_fit = self._fit(a_all[:, None, :], coarse[:, None], rng, a_all.shape[1], 1.0, coarse_threshold)
             coarse_v = _lift(coarse_fit.x, basis_v)
             # 6b. Phase differences (Eq. 25), ambiguity resolved, fine velocity (Eq. 26-27).
             phase = combined_phase_difference(z0, z1)
@@ -1572,6 +1647,7 @@ class YuanPaperEstimator(_PresetYuan):
         "ambiguity": "cell",
         "phase_centre_correction": False,
         "time_alignment": False,
+        "span_detection": False,
         "carrier_correction": False,
         "sidelobe_margin_db": None,
         "max_fit_loss": None,
