@@ -139,7 +139,7 @@ def test_a_mover_aliased_onto_the_static_pattern_is_caught():
     short = YuanEstimator(span_detection=False).process_frame(frame)
     ev_short = _errors(short, motion)[0]
     assert short.valid and np.all(np.abs(ev_short) < 0.01 * PERIOD_MPS), ev_short
-    loose = YuanEstimator(doppler_gate_mps=10.0, span_detection=False).process_frame(frame)
+    loose = YuanEstimator(doppler_gate_mps=10.0, doppler_gate_bins=float("inf"), span_detection=False).process_frame(frame)
     assert np.max(np.abs(_errors(loose, motion)[0])) > 2 * np.max(np.abs(ev_short))
 
 

@@ -175,7 +175,19 @@ class YuanConfig:
     finer, and so are its values)."""
     doppler_gate_mps: float = 0.15
     """A cell is used only when its phase-difference value of u . v lies within this of the
-    one from its own interpolated Doppler bin (a tenth of a 64-chirp bin)."""
+    one from its own interpolated Doppler bin [m/s] (a tenth of a 64-chirp bin), and within
+    ``doppler_gate_bins`` of the detection group's Doppler bin."""
+    covariance_scale_quantile: float | None = None
+    """The fits' residual variance (from n - 3 degrees of freedom) enters the reported
+    covariance raised to its upper confidence bound ``nu / chi2_q(nu)`` with this q (0.05:
+    the 95 % bound, x2.5 at 10 degrees of freedom); None: the t-distribution's
+    ``nu / (nu - 2)``, which makes the expected NEES right rather than bounded."""
+    doppler_gate_bins: float = 0.05
+    """The same gate as a share of the detection group's Doppler bin. On the long group
+    (``span_detection``) a single scatterer's interpolated Doppler is good to about 1 % of a
+    bin; a cell whose short groups mix scatterers that the long group resolves has a phase
+    value that departs from it by more (0.05 of a 256-chirp bin is 19 mm/s on the built-in
+    radar)."""
     fine_threshold_mps: float = 0.03
     """RANSAC inlier threshold of the phase-difference velocity fit [m/s]."""
     max_doppler_disagreement: float | None = 25.0
@@ -281,12 +293,16 @@ class YuanConfig:
             )
         for name in (
             "rate_prior_std_radps", "cell_floor_mps", "common_error_mps", "doppler_bias_mps", "coarse_threshold_bins",
+            "doppler_gate_bins",
         ):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not value >= 0:
                 raise ConfigError(f"YuanConfig.{name} must be a non-negative number, got {value!r}")
         if self.min_detections < 4:
             raise ConfigError(f"YuanConfig.min_detections must be at least 4, got {self.min_detections}")
+        q = self.covariance_scale_quantile
+        if q is not None and (isinstance(q, bool) or not isinstance(q, (int, float)) or not 0 < q < 1):
+            raise ConfigError(f"YuanConfig.covariance_scale_quantile must be None or in (0, 1), got {q!r}")
         for name, choices in (
             ("solver", ("fast", "pattern-search")),
             ("rotation", ("direction-rates", "kabsch")),
@@ -922,7 +938,8 @@ class YuanEstimator:
             fine = resolve_ambiguity(phase, reference, radar, sep, wavelengths)
             # A cell's own Doppler must agree with its fine value: otherwise it is a moving
             # target whose velocity happens to alias onto the static pattern (or a bad cell).
-            own = np.abs(fine - coarse) <= cfg.doppler_gate_mps
+            doppler_gate = min(cfg.doppler_gate_mps, cfg.doppler_gate_bins * radar.velocity_resolution_mps(detect_length))
+            own = np.abs(fine - coarse) <= doppler_gate
             # A linear array's cell off its plane by more than half an ambiguity period gets the
             # wrong cycles from the in-plane coarse velocity and fails this gate: most cells
             # failing it is the plane assumption failing (docs/linear_arrays.md).
@@ -1192,7 +1209,7 @@ class YuanEstimator:
         info_inv = np.linalg.inv(vfit.normal_matrix)
         gain = info_inv @ (a * w[:, None]).T  # (p, n) G
         dof = max(a.shape[0] - a.shape[1], 1)
-        cov = vfit.covariance * dof / chi2.ppf(0.05, dof)
+        cov = vfit.covariance * _scale_factor(dof, self.config.covariance_scale_quantile)
         common = gain @ np.ones(a.shape[0])
         cov = cov + self.config.common_error_mps**2 * np.outer(common, common)
         return cov, -gain @ arms[inl]
@@ -1208,7 +1225,7 @@ class YuanEstimator:
         a = u_eff[fit.inliers]
         dof = max(a.shape[0] - a.shape[1], 1)
         correlated = self.config.doppler_bias_mps**2 * a.shape[0] * np.linalg.inv(fit.normal_matrix)
-        return fit.covariance * dof / chi2.ppf(0.05, dof) + correlated
+        return fit.covariance * _scale_factor(dof, self.config.covariance_scale_quantile) + correlated
 
     def _plane_assumption_covariance(
         self, fit: RobustFit, a: NDArray[np.float64], weights: NDArray[np.float64] | None,
@@ -1506,6 +1523,18 @@ def _with_disagreement(chosen: EgoMotion, other: EgoMotion) -> EgoMotion:
     )
 
 
+def _scale_factor(dof: int, quantile: float | None) -> float:
+    """Factor on a residual variance estimated from ``dof`` degrees of freedom: its upper
+    confidence bound ``dof / chi2_q(dof)`` for a quantile q, or with None the t-distribution's
+    ``dof / (dof - 2)`` (the mean squared error of an estimate scaled by an estimated
+    variance; ``dof / chi2_0.05(dof)`` for dof <= 2, where that is infinite)."""
+    from scipy.stats import chi2
+
+    if quantile is None and dof > 2:
+        return dof / (dof - 2)
+    return float(dof / chi2.ppf(0.05 if quantile is None else quantile, dof))
+
+
 def _velocity_spread(result: EgoMotion) -> float:
     """Upper 95 % confidence bound of sqrt(trace) of the velocity fit's covariance (inf when invalid).
 
@@ -1652,6 +1681,7 @@ class YuanPaperEstimator(_PresetYuan):
         "sidelobe_margin_db": None,
         "max_fit_loss": None,
         "doppler_gate_mps": float("inf"),
+        "doppler_gate_bins": float("inf"),
         "max_doppler_disagreement": None,
         "max_rate_radps": None,
     }
