@@ -324,3 +324,26 @@ def test_os_cfar_detects_a_target_beside_a_dense_ridge(rng):
     # its SNR is referred to the noise, not to the ridge: within 1 dB of 22 dB + 1 / 16 scatter
     row = np.flatnonzero((os_.range_bins == target[0]) & (os_.doppler_bins == target[1]))[0]
     assert abs(os_.snr_db[row] - 22) < 1.5
+
+
+def test_range_sidelobes_wrap_around_the_circular_range_axis():
+    """Without a window, a strong near scatterer's range sidelobes reappear at the far end of
+    the range axis (the fast-time DFT of complex samples is circular): with ``n_range`` they
+    are dropped like any other sidelobe; measured without wrapping they are kept."""
+    from radar_odom.dsp.cfar import suppress_sidelobes
+
+    n_range, n_doppler = 256, 64
+    strong = 10.0**4
+    # The strong cell at range bin 3; copies in its Doppler column 4 and 6 bins away through
+    # the wrap (bins 255 and 253), 30 dB below it: under the envelope 1 / (pi^2 (k - 1/2)^2).
+    m = np.array([3, 255, 253])
+    n = np.array([10, 10, 10])
+    power = np.array([strong, strong * 1e-3, strong * 1e-3])
+    det = Detections(m, n, power, np.ones(3), 10 * np.log10(power))
+    kept_wrapped = suppress_sidelobes(det, n_doppler, 3.0, n_range=n_range)
+    kept_flat = suppress_sidelobes(det, n_doppler, 3.0)
+    assert list(kept_wrapped.range_bins) == [3]
+    assert list(kept_flat.range_bins) == [3, 255, 253]
+    # A copy well above the envelope is a scatterer of its own and stays.
+    loud = Detections(m, n, np.array([strong, strong * 0.5, strong * 1e-3]), np.ones(3), np.zeros(3))
+    assert list(suppress_sidelobes(loud, n_doppler, 3.0, n_range=n_range).range_bins) == [3, 255]

@@ -298,3 +298,29 @@ def test_spectra_do_not_modify_the_cube(small_radar, rng):
     # overwrite its input: it must still be a copy.
     range_profiles(cube, small_radar)
     np.testing.assert_array_equal(cube, before)
+
+
+@pytest.mark.parametrize("window", ["none", "hann"])
+def test_values_at_frequency_follow_the_tone_between_groups(small_radar, window):
+    """A lone tone measured on a long group: each short group's value at the tone's own
+    frequency advances in phase by exactly 2 pi f T (u1 - u0) (noiseless, any sub-bin
+    frequency), and the sub-bin range bin is the same as the long group's."""
+    from radar_odom.dsp.range_doppler import values_at_frequency
+
+    radar = small_radar
+    frame, v_radial = _lone_moving_frame(radar, 30.3, -9.37, lone_scatterer_direction(12.0, 25.0))
+    long_profiles = range_profiles(frame.cube, radar, window=window)
+    power = np.sum(np.abs(range_doppler_spectra(frame.cube, radar, window=window)) ** 2, axis=0)
+    m, n = np.unravel_index(np.argmax(power), power.shape)
+    rb, db, _ = interpolate_peaks(long_profiles, [m], [signed_doppler_bins(radar.n_chirps)[n]], window)
+    length, starts = 16, (0, 48)
+    groups = [range_profiles(frame.cube, radar, s, length, window) for s in starts]
+    at = [values_at_frequency(g, [m], db * length / radar.n_chirps, window) for g in groups]
+    step = np.angle(np.sum(at[1][1] * np.conj(at[0][1])))
+    # The tone's own phase advance over 48 chirps, from its Doppler frequency f = 2 v / lambda
+    # at the effective carrier of its range bin (range shrinks: beat sign convention of (M11)).
+    lam = SPEED_OF_LIGHT_MPS / effective_carrier_hz(radar, rb * radar.range_resolution_m, window)[0]
+    expected = np.angle(np.exp(-4j * np.pi * v_radial * radar.pri_s * 48 / lam))
+    assert np.angle(np.exp(1j * (step - expected))) == pytest.approx(0.0, abs=0.02)
+    for r, _ in at:
+        assert r[0] == pytest.approx(rb[0], abs=0.05)

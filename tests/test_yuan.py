@@ -238,6 +238,27 @@ def test_configuration_errors():
         make_estimator("nope")
     with pytest.raises(ConfigError, match="either config or keyword"):
         YuanEstimator(YuanConfig(), window="none")
+    for name, bad in (("doppler_gate_bins", -0.1), ("coarse_threshold_bins", float("nan")),
+                      ("covariance_scale_quantile", 1.5), ("covariance_scale_quantile", True)):
+        with pytest.raises(ConfigError, match=name):
+            YuanConfig(**{name: bad})
+
+
+def test_covariance_scale_choices(case_a):
+    """The 95 % bound of the residual scale (q = 0.05) against the t-distribution's
+    nu / (nu - 2): the factors, and a larger velocity covariance with the bound."""
+    from radar_odom.egomotion.yuan import _scale_factor
+
+    assert _scale_factor(10, None) == pytest.approx(10 / 8)
+    assert _scale_factor(10, 0.05) == pytest.approx(10 / chi2.ppf(0.05, 10))
+    assert _scale_factor(2, None) == pytest.approx(2 / chi2.ppf(0.05, 2))  # nu / (nu - 2) is infinite
+    frame, _ = case_a[0]
+    t = YuanEstimator(window="hann").process_frame(frame)
+    bound = YuanEstimator(window="hann", covariance_scale_quantile=0.05).process_frame(frame)
+    np.testing.assert_array_equal(t.velocity_mps, bound.velocity_mps)
+    # Only the fit's own part scales (the common error and the rotation coupling do not).
+    assert np.all(np.diag(bound.covariance)[:3] >= np.diag(t.covariance)[:3])
+    assert np.trace(bound.covariance[:3, :3]) > np.trace(t.covariance[:3, :3])
 
 
 def test_auto_window_in_a_dense_scene():
@@ -397,3 +418,22 @@ def test_summed_power_os_cfar_detection_on_case_a(case_a):
     assert summed.diagnostics["velocity_inliers"] > ref.diagnostics["velocity_inliers"]
     with pytest.raises(ConfigError, match="detection"):
         YuanConfig(detection="max")
+
+
+def test_span_detection_separates_scatterers_that_share_a_short_bin():
+    """Case B, 500 targets, 60 % moving: in a 64-chirp group most range-Doppler cells hold
+    several scatterers whose phases beat between the groups; detected and measured on the
+    256 chirps the groups span, the cells resolve them. The velocity is then within 2 % of
+    an ambiguity period (10 mm/s) on every axis, and at least three times closer than with
+    the paper's first-group detection on the same frame."""
+    from radar_odom.montecarlo import CASES, TrialSpec, simulate_trial
+
+    point = CASES["B"].points[3]
+    assert point.label == "60%"
+    frame, motion = simulate_trial(TrialSpec(0, 3, 1, point, RADAR, ("yuan",)))
+    span = YuanEstimator().process_frame(frame)
+    short = YuanEstimator(span_detection=False).process_frame(frame)
+    ev = _errors(span, motion)[0]
+    assert span.valid and np.all(np.abs(ev) < 0.02 * PERIOD_MPS), ev
+    ev_short = _errors(short, motion)[0] if short.valid else np.full(3, np.inf)
+    assert np.max(np.abs(ev_short)) > 3 * np.max(np.abs(ev)), (ev, ev_short)
