@@ -498,11 +498,10 @@ class EvaluationResult:
 
 
 def _check_names(config: EvaluationConfig) -> None:
-    from radar_odom.egomotion.base import _load_builtin as load_estimators
+    import radar_odom.egomotion  # noqa: F401  (registers the built-in estimators)
     from radar_odom.fusion.api import _load_builtin as load_backends
     from radar_odom.fusion.base import BACKENDS
 
-    load_estimators()
     load_backends()
     for m in config.methods:
         if m not in ESTIMATORS:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol, TypeVar, runtime_checkable
 
@@ -18,6 +18,7 @@ __all__ = [
     "UNOBSERVED_VARIANCE",
     "EgoMotion",
     "ego_motion_from_json",
+    "partial_ego_motion",
     "Estimator",
     "ESTIMATORS",
     "register_estimator",
@@ -213,6 +214,44 @@ def ego_motion_from_json(data: Mapping[str, Any]) -> EgoMotion:
         raise DataFormatError(f"ego-motion JSON: expected the keys of EgoMotion.to_json, got an error: {exc}") from None
 
 
+def partial_ego_motion(
+    time_s: float,
+    values: Mapping[int, float] | Sequence[float],
+    covariance: ArrayLike,
+    observed: Sequence[int],
+    n_detections: int,
+    method: str,
+    diagnostics: Mapping[str, Any],
+) -> EgoMotion:
+    """An :class:`EgoMotion` of which only some of the six components are estimated.
+
+    Parameters
+    ----------
+    time_s : float
+        Time of the estimate [s].
+    values : (m,) sequence
+        Estimates of the observed components, in the order of ``observed``.
+    covariance : (m, m) array
+        Their covariance, in the squared units of the components ([m/s]^2, [rad/s]^2).
+    observed : sequence of int
+        Indices into (vx, vy, vz, wx, wy, wz) of the estimated components.
+    n_detections, method, diagnostics : int, str, mapping
+        As :class:`EgoMotion`.
+
+    Returns
+    -------
+    EgoMotion
+        Unobserved components are 0 with variance :data:`UNOBSERVED_VARIANCE` and no
+        correlation; ``valid`` is True.
+    """
+    idx = np.asarray(observed, dtype=np.intp)
+    twist = np.zeros(6)
+    twist[idx] = np.asarray(values, dtype=np.float64)
+    cov = np.diag(np.full(6, UNOBSERVED_VARIANCE))
+    cov[np.ix_(idx, idx)] = np.asarray(covariance, dtype=np.float64)
+    return EgoMotion(time_s, twist[:3], twist[3:], cov, n_detections, True, method, dict(diagnostics))
+
+
 @runtime_checkable
 class Estimator(Protocol):
     """A per-frame ego-motion estimator.
@@ -242,7 +281,8 @@ class Estimator(Protocol):
 
 
 ESTIMATORS: dict[str, type] = {}
-"""Registered estimators by name."""
+"""Registered estimators by name. The built-in ones register when their modules are imported,
+which importing the package :mod:`radar_odom.egomotion` does (this module imports no estimator)."""
 
 register_estimator = registrar(ESTIMATORS, "estimator")
 """Class decorator factory: ``@register_estimator("name")`` registers an estimator class."""
@@ -288,14 +328,6 @@ def build_config(owner: str, config_type: Callable[..., C], config: C | None, op
         raise ConfigError(f"{owner}: {exc}") from None
 
 
-def _load_builtin() -> None:
-    """Import the modules that register the built-in estimators."""
-    import radar_odom.egomotion.kellner  # noqa: F401
-    import radar_odom.egomotion.modified_doa  # noqa: F401
-    import radar_odom.egomotion.ndt  # noqa: F401
-    import radar_odom.egomotion.yuan  # noqa: F401
-
-
 def make_estimator(name: str, **options: Any) -> Estimator:
     """An estimator instance by registered name, with its config options as keywords.
 
@@ -317,7 +349,6 @@ def make_estimator(name: str, **options: Any) -> Estimator:
     ConfigError
         If ``name`` is not registered or an option is invalid.
     """
-    _load_builtin()
     if name not in ESTIMATORS:
         raise ConfigError(f"unknown estimator {name!r}; registered: {', '.join(sorted(ESTIMATORS))}")
     return ESTIMATORS[name](**options)

@@ -1,14 +1,14 @@
 """Modified DOA: the proposed method's detections and angles, velocity from Doppler bins only.
 
 The paper's first baseline (Section IV; docs/method.md section 5.3): the same chirp groups, CFAR
-detections and per-cell angles as the proposed estimator (its steps 1-4, shared through
-:func:`~radar_odom.egomotion.yuan.measure_cells`), then a Kellner-style fit of the full 3-D
+detections and per-cell angles as the proposed estimator (its cell steps 0-4, shared through
+:func:`~radar_odom.egomotion.cells.measure_cells`), then a Kellner-style fit of the full 3-D
 velocity to the cells' radial velocities from their sub-bin Doppler bins, ``v_r = -u . v``:
 RANSAC, then least squares on the inliers. There is no phase-difference step, so its accuracy
 is set by the Doppler bin of one group (1.52 m/s for 64 chirps), not by the phase.
 
 Doppler does not observe rotation: the angular velocity is 0 with variance
-:data:`~radar_odom.egomotion.kellner.UNOBSERVED_VARIANCE`.
+:data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE`.
 """
 
 from __future__ import annotations
@@ -18,10 +18,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from radar_odom.egomotion.base import EgoMotion, build_config, register_estimator
-from radar_odom.egomotion.kellner import RansacConfig, fit_point_cloud, partial_ego_motion, ransac_doppler_fit
-from radar_odom.egomotion.pointcloud import PointCloud
-from radar_odom.egomotion.yuan import CellExtractionError, YuanConfig, measure_cells
+from radar_odom.egomotion.base import EgoMotion, build_config, partial_ego_motion, register_estimator
+from radar_odom.egomotion.cells import CellExtractionError, measure_cells
+from radar_odom.egomotion.pointcloud import PointCloud, fit_point_cloud
+from radar_odom.egomotion.robust import RansacConfig, ransac_doppler_fit
+from radar_odom.egomotion.yuan_config import YuanConfig
 from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.frame import Frame
 
@@ -95,7 +96,7 @@ class ModifiedDoaEstimator:
             (vx, vy, vz) [m/s] at the midpoint between the two groups' centres, fitted to
             ``v_r = -u . v`` over the cells' effective directions and sub-bin Doppler radial
             velocities (mean of the two groups); angular velocity 0 with variance
-            :data:`~radar_odom.egomotion.kellner.UNOBSERVED_VARIANCE`.
+            :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE`.
 
         Raises
         ------
@@ -148,7 +149,7 @@ class ModifiedDoaEstimator:
         Returns
         -------
         EgoMotion
-            As :func:`~radar_odom.egomotion.kellner.fit_point_cloud` with the 3-D model and
+            As :func:`~radar_odom.egomotion.pointcloud.fit_point_cloud` with the 3-D model and
             ``proposed.min_detections`` as the minimum number of points.
 
         Raises

@@ -23,7 +23,7 @@ velocities are then poor, as the paper's NDT numbers are; ``single_frame="invali
 such a frame invalid instead.
 
 Not observed: vz, pitch and roll rates for the planar registration, reported as 0 with
-variance :data:`~radar_odom.egomotion.kellner.UNOBSERVED_VARIANCE`.
+variance :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE`.
 
 References
 ----------
@@ -48,10 +48,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2
 
-from radar_odom.egomotion.base import EgoMotion, build_config, register_estimator
-from radar_odom.egomotion.kellner import partial_ego_motion
+from radar_odom.egomotion.base import EgoMotion, build_config, partial_ego_motion, register_estimator
+from radar_odom.egomotion.cells import CellExtractionError
 from radar_odom.egomotion.pointcloud import PointCloud, PointCloudConfig, point_cloud_from_frame
-from radar_odom.egomotion.yuan import CellExtractionError
 from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.frame import Frame
 from radar_odom.motion import euler_to_rotation, rotation_to_euler, se3_exp, se3_log
@@ -679,7 +678,7 @@ class NdtEstimator:
         EgoMotion
             At the midpoint of the two times: ``se3_log(pose) / dt`` with ``dt`` the time
             between the clouds [s]; planar registration observes (vx, vy, wz), the others are
-            0 with variance :data:`~radar_odom.egomotion.kellner.UNOBSERVED_VARIANCE`;
+            0 with variance :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE`;
             covariance that of the registration over ``dt^2``. Invalid when the times do not
             increase or the registration fails.
         """

@@ -3,7 +3,7 @@
 The baselines (Kellner, NDT) work on point clouds. From a raw frame the cloud is made as the
 paper's Fig. 9 flow: range-Doppler FFT, CFAR, angle estimation per cell, range and radial
 velocity from the cell's bin with sub-bin interpolation. These are the proposed estimator's
-own detection and cell steps (:func:`~radar_odom.egomotion.yuan.measure_cells`) run on one
+own detection and cell steps (:func:`~radar_odom.egomotion.cells.measure_cells`) run on one
 chirp group, so every method sees the same detections. A user's own point cloud (range,
 azimuth, elevation, radial velocity) enters through :meth:`PointCloud.from_arrays`.
 
@@ -20,15 +20,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from radar_odom.egomotion.yuan import CellConfig, measure_cells
-from radar_odom.errors import ConfigError, DataFormatError
+from radar_odom.egomotion.base import EgoMotion, partial_ego_motion
+from radar_odom.egomotion.cells import CellConfig, measure_cells
+from radar_odom.egomotion.robust import RansacConfig, ransac_doppler_fit
+from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.frame import Frame
 
-__all__ = ["PointCloud", "PointCloudConfig", "point_cloud_from_frame"]
+__all__ = ["PointCloud", "PointCloudConfig", "point_cloud_from_frame", "fit_point_cloud"]
 
 _ANGLE_SLACK_RAD = 1e-9
 """Rounding allowed beyond [-pi, pi] (azimuth) and [-pi/2, pi/2] (elevation)."""
@@ -230,12 +233,12 @@ class PointCloudConfig:
     Raises
     ------
     ConfigError
-        If ``cells`` is not a :class:`~radar_odom.egomotion.yuan.CellConfig`, ``first_chirp``
+        If ``cells`` is not a :class:`~radar_odom.egomotion.cells.CellConfig`, ``first_chirp``
         is negative or ``n_chirps`` is below 2.
     """
 
     cells: CellConfig = field(default_factory=lambda: CellConfig(min_detections=0))
-    """Detection and angle settings: the proposed estimator's (:class:`~radar_odom.egomotion.yuan.CellConfig`
+    """Detection and angle settings: the proposed estimator's (:class:`~radar_odom.egomotion.cells.CellConfig`
     defaults: Hann window, CA-CFAR, beam-fit gate, free-phase angles, carrier correction),
     except ``min_detections = 0``: a cloud may be empty."""
     first_chirp: int = 0
@@ -358,3 +361,73 @@ def point_cloud_from_frame(frame: Frame, config: PointCloudConfig | None = None)
         time_s=frame.start_time_s + radar.pri_s * (start + (length - 1) / 2),
         velocity_resolution_mps=radar.velocity_resolution_mps(length),
     )
+
+
+def _design(cloud: PointCloud, model: str) -> tuple[NDArray[np.float64], tuple[int, ...]]:
+    """(k, p) design of the Doppler model and the velocity components it observes."""
+    if model == "2d":
+        th = cloud.azimuth_rad
+        return np.stack([np.cos(th), np.sin(th)], axis=1), (0, 1)  # v_r = -(vx cos th + vy sin th)
+    return cloud.directions, (0, 1, 2)  # v_r = -u . v
+
+
+def fit_point_cloud(
+    cloud: PointCloud, model: Literal["3d", "2d"], ransac: RansacConfig, min_points: int, method: str
+) -> EgoMotion:
+    """Kellner's fit of one point cloud: RANSAC on the Doppler profile, least squares on the inliers.
+
+    Returns an invalid :class:`EgoMotion` (not an exception) when the cloud is too small or
+    no consensus is found.
+
+    Parameters
+    ----------
+    cloud : PointCloud
+        k detections with azimuth, elevation [rad] and radial velocity [m/s].
+    model : {"3d", "2d"}
+        ``"3d"``: fit (vx, vy, vz) to ``v_r = -u . v``; ``"2d"``: Kellner's planar
+        ``v_r = -(vx cos(theta) + vy sin(theta))``, fit (vx, vy).
+    ransac : RansacConfig
+        Confidence, iteration cap, inlier threshold and seed.
+    min_points : int
+        Fewer points in the cloud give an invalid result.
+    method : str
+        Name stored in the result's ``method``.
+
+    Returns
+    -------
+    EgoMotion
+        At ``cloud.time_s``: the fitted velocity [m/s] with its covariance; the angular
+        velocity (and vz for ``"2d"``) 0 with variance :data:`UNOBSERVED_VARIANCE`.
+        ``diagnostics`` holds the inlier count, RANSAC iterations and threshold [m/s].
+
+    Raises
+    ------
+    DataFormatError
+        If ``cloud`` is not a :class:`~radar_odom.egomotion.pointcloud.PointCloud`.
+    ConfigError
+        If the inlier threshold cannot be derived (no explicit threshold and no
+        ``cloud.velocity_resolution_mps``).
+    """
+    if not isinstance(cloud, PointCloud):
+        raise DataFormatError(f"expected a PointCloud, got {type(cloud).__name__}")
+    if len(cloud) < min_points:
+        return EgoMotion.invalid(
+            cloud.time_s, len(cloud), f"{len(cloud)} points, fewer than {min_points}", method
+        )
+    threshold = ransac.threshold_mps(cloud.velocity_resolution_mps)
+    a, observed = _design(cloud, model)
+    rng = np.random.default_rng(ransac.seed)
+    try:
+        fit, iterations = ransac_doppler_fit(
+            a, cloud.radial_velocity_mps, threshold, rng, ransac.confidence, ransac.iterations(a.shape[1])
+        )
+    except EstimationError as exc:
+        return EgoMotion.invalid(cloud.time_s, len(cloud), str(exc), method)
+    diagnostics = {
+        "model": model,
+        "inliers": int(np.count_nonzero(fit.inliers)),
+        "ransac_iterations": iterations,
+        "inlier_threshold_mps": threshold,
+        "velocity_sigma_mps": fit.sigma,
+    }
+    return partial_ego_motion(cloud.time_s, fit.x, fit.covariance, observed, len(cloud), method, diagnostics)
