@@ -389,7 +389,11 @@ class YuanEstimator:
         fine = resolve_ambiguity(phase, reference, radar, sep, wavelengths)
         # 3c. A cell's own Doppler must agree with its fine value: otherwise it is a moving
         # target whose velocity happens to alias onto the static pattern (or a bad cell).
-        doppler_gate = min(cfg.doppler_gate_mps, cfg.doppler_gate_bins * radar.velocity_resolution_mps(detect_length))
+        # Never tighter than the sub-bin bias every Doppler value carries (doppler_bias_mps).
+        doppler_gate = min(
+            cfg.doppler_gate_mps,
+            max(cfg.doppler_gate_bins * radar.velocity_resolution_mps(detect_length), cfg.doppler_bias_mps),
+        )
         own = np.abs(fine - coarse) <= doppler_gate
         # A linear array's cell off its plane by more than half an ambiguity period gets the
         # wrong cycles from the in-plane coarse velocity and fails this gate: most cells

@@ -108,7 +108,8 @@ class YuanConfig:
     doppler_gate_mps: float = 0.15
     """A cell is used only when its phase-difference value of u . v lies within this of the
     one from its own interpolated Doppler bin [m/s] (a tenth of a 64-chirp bin), and within
-    ``doppler_gate_bins`` of the detection group's Doppler bin."""
+    ``doppler_gate_bins`` of the detection group's Doppler bin, though never less than
+    ``doppler_bias_mps``."""
     covariance_scale_quantile: float | None = None
     """The fits' residual variance (from n - 3 degrees of freedom) enters the reported
     covariance raised to its upper confidence bound ``nu / chi2_q(nu)`` with this q (0.05:
