@@ -118,6 +118,10 @@ class CellConfig:
     def __post_init__(self) -> None:
         if self.window not in ("none", "hann"):
             raise ConfigError(f"CellConfig.window must be one of none, hann, got {self.window!r}")
+        for name in ("phase_centre_correction", "transmitter_correction", "carrier_correction", "time_alignment",
+                     "span_detection"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"CellConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.detection not in ("reference", "summed-os"):
             raise ConfigError(f"CellConfig.detection must be one of reference, summed-os, got {self.detection!r}")
         for name, minimum in (("max_detections", 1), ("min_detections", 0)):
@@ -163,7 +167,8 @@ class DetectedCells:
     range_bins: NDArray[np.int64]
     """(k,) detected range bin."""
     doppler_bins: NDArray[np.int64]
-    """(k,) detected (unshifted) Doppler bin of the first group."""
+    """(k,) detected (unshifted) Doppler bin of the detection group: the long group of
+    ``span_detection`` (of its ``starts[-1] + length - starts[0]`` chirps), else the first."""
     interpolated_range_bins: NDArray[np.float64]
     """(g, k) sub-bin range bin in each group."""
     values: NDArray[np.complex64]
@@ -171,10 +176,11 @@ class DetectedCells:
     group_directions: NDArray[np.float64]
     """(g, k, 3) unit direction from the origin in each group, corrected to each cell's carrier."""
     coarse_mps: NDArray[np.float64]
-    """(k,) u . v from the sub-bin Doppler averaged over the groups [m/s] (minus the radial
-    velocity: positive when the range shrinks)."""
+    """(k,) u . v from the sub-bin Doppler [m/s] (minus the radial velocity: positive when the
+    range shrinks): the long group's with ``span_detection``, else averaged over the groups."""
     ranges_m: NDArray[np.float64]
-    """(k,) range at the groups' mean time, from the origin [m]."""
+    """(k,) range at the groups' mean time (the long group's centre with ``span_detection``),
+    from the origin [m]."""
     wavelengths_m: NDArray[np.float64]
     """(k,) effective wavelength of each cell's phases [m]."""
     directions: NDArray[np.float64]
@@ -186,9 +192,11 @@ class DetectedCells:
     """(3,) mean virtual position, the first-order phase centre (zeros without
     ``phase_centre_correction``) [m]."""
     power: NDArray[np.float64]
-    """(k,) power of the cell on the reference channel of the first group (|Z|^2)."""
+    """(k,) power of the cell in the detection map (the long group's with ``span_detection``,
+    else the first group's)."""
     snr_db: NDArray[np.float64]
-    """(k,) CFAR signal-to-noise ratio of the cell [dB]."""
+    """(k,) CFAR signal-to-noise ratio of the cell in the detection map [dB] (on the long group
+    up to ``10 log10(L_s / N_l)`` above a short group's)."""
     fit_loss: NDArray[np.float64]
     """(k,) largest share of the cell's energy its best plane wave leaves unexplained."""
     group_ranges_m: NDArray[np.float64]

@@ -684,14 +684,12 @@ class YuanEstimator:
         """Velocity covariance of the weighted phase fit and ``J = dv / d omega`` of its rotation term.
 
         ``sigma^2 (A^T W A)^-1`` with W the cells' relative weights (:meth:`_cell_weights`) and
-        sigma^2 the inliers' weighted residual variance raised to its upper 95 % confidence
-        bound from ``n - 3`` degrees of freedom (a few cells can show a small scatter by
-        chance, and the inlier cut trims the tails), plus ``common_error^2 G 1 1^T G^T``
+        sigma^2 the inliers' weighted residual variance from ``n - 3`` degrees of freedom,
+        scaled by :func:`_scale_factor` (``covariance_scale_quantile``: the t-distribution's
+        ``nu / (nu - 2)`` by default, or an upper confidence bound), plus ``common_error^2 G 1 1^T G^T``
         (G = (A^T W A)^-1 A^T W over the inliers). The rotation term removed from cell k is
         ``b_k . omega`` (about ``omega . (p_c x u_k) / 2``), so ``J = -G B`` with rows ``B_k = b_k``.
         """
-        from scipy.stats import chi2
-
         inl = vfit.inliers
         a, w = u_eff[inl], weights[inl]
         info_inv = np.linalg.inv(vfit.normal_matrix)
@@ -703,13 +701,11 @@ class YuanEstimator:
         return cov, -gain @ arms[inl]
 
     def _doppler_covariance(self, fit: RobustFit, u_eff: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Covariance of the Doppler-bin velocity: the fit's, raised to its upper 95 % bound as
-        in :meth:`_velocity_covariance`, plus ``doppler_bias^2 n (A^T A)^-1`` over the n
+        """Covariance of the Doppler-bin velocity: the fit's, scaled as in
+        :meth:`_velocity_covariance`, plus ``doppler_bias^2 n (A^T A)^-1`` over the n
         inliers: the sub-bin bias depends on where each peak falls in its bin, the same for
         every cell of similar Doppler, so it does not average out over cells (it is counted
         as if the n cells were one)."""
-        from scipy.stats import chi2
-
         a = u_eff[fit.inliers]
         dof = max(a.shape[0] - a.shape[1], 1)
         correlated = self.config.doppler_bias_mps**2 * a.shape[0] * np.linalg.inv(fit.normal_matrix)
@@ -1089,6 +1085,7 @@ class YuanPaperEstimator(_PresetYuan):
         "max_fit_loss": None,
         "doppler_gate_mps": float("inf"),
         "doppler_gate_bins": float("inf"),
+        "coarse_threshold_bins": float("inf"),
         "max_doppler_disagreement": None,
         "max_rate_radps": None,
     }

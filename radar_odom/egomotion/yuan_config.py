@@ -192,9 +192,22 @@ class YuanConfig:
             "min_rotation_inliers",
         ):
             value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"YuanConfig.{name} must be a positive integer, got {value!r}")
-        if not isinstance(self.first_group, int) or self.first_group < 0:
+        for name in (
+            "phase_centre_correction", "transmitter_correction", "carrier_correction", "time_alignment",
+            "span_detection", "robust",
+        ):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"YuanConfig.{name} must be True or False, got {getattr(self, name)!r}")
+        for name in ("coarse_threshold_mps", "fine_threshold_mps", "doppler_gate_mps", "coarse_threshold_bins",
+                     "doppler_gate_bins"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise ConfigError(
+                    f"YuanConfig.{name} must be a positive number (inf: no limit), got {value!r}"
+                )
+        if isinstance(self.first_group, bool) or not isinstance(self.first_group, int) or self.first_group < 0:
             raise ConfigError(f"YuanConfig.first_group must be a non-negative integer, got {self.first_group!r}")
         if self.separation is not None and (not isinstance(self.separation, int) or self.separation < 1):
             raise ConfigError(f"YuanConfig.separation must be a positive integer or None, got {self.separation!r}")
@@ -229,7 +242,7 @@ class YuanConfig:
             "doppler_gate_bins",
         ):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not value >= 0:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
                 raise ConfigError(f"YuanConfig.{name} must be a non-negative number, got {value!r}")
         if self.min_detections < 4:
             raise ConfigError(f"YuanConfig.min_detections must be at least 4, got {self.min_detections}")
