@@ -23,6 +23,7 @@ from _bench import machine, write_result  # noqa: E402
 VARIANTS: list[tuple[str, dict]] = [
     ("default (`yuan`)", {}),
     ("no window (paper: none)", {"window": "none"}),
+    ("detection on the first group (paper), not the long group", {"span_detection": False}),
     ("Eq. 24 angle cost (phase pinned to element 0)", {"angle_cost": "eq24"}),
     ("no carrier (residual video phase) correction", {"carrier_correction": False}),
     ("no phase-centre correction", {"phase_centre_correction": False}),
