@@ -5,7 +5,11 @@ detections and per-cell angles as the proposed estimator (its cell steps 0-4, sh
 :func:`~radar_odom.egomotion.cells.measure_cells`), then a Kellner-style fit of the full 3-D
 velocity to the cells' radial velocities from their sub-bin Doppler bins, ``v_r = -u . v``:
 RANSAC, then least squares on the inliers. There is no phase-difference step, so its accuracy
-is set by the Doppler bin of one group (1.52 m/s for 64 chirps), not by the phase.
+is set by the Doppler bin of the detection group, not by the phase: with the proposed
+estimator's default long-group detection (``YuanConfig.span_detection``) the 256 chirps the
+two groups span (0.38 m/s bins on Table I), with ``proposed=YuanConfig(span_detection=False)``
+the first group, as the paper's baseline (1.52 m/s for 64 chirps). The RANSAC threshold stays a
+quarter of one short group's bin either way.
 
 Doppler does not observe rotation: the angular velocity is 0 with variance
 :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE`.
@@ -95,7 +99,7 @@ class ModifiedDoaEstimator:
         EgoMotion
             (vx, vy, vz) [m/s] at the midpoint between the two groups' centres, fitted to
             ``v_r = -u . v`` over the cells' effective directions and sub-bin Doppler radial
-            velocities (mean of the two groups); angular velocity 0 with variance
+            velocities (the detection group's, see the module notes); angular velocity 0 with variance
             :data:`~radar_odom.egomotion.base.UNOBSERVED_VARIANCE`.
 
         Raises
