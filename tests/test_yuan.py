@@ -437,3 +437,27 @@ def test_span_detection_separates_scatterers_that_share_a_short_bin():
     assert span.valid and np.all(np.abs(ev) < 0.02 * PERIOD_MPS), ev
     ev_short = _errors(short, motion)[0] if short.valid else np.full(3, np.inf)
     assert np.max(np.abs(ev_short)) > 3 * np.max(np.abs(ev)), (ev, ev_short)
+
+
+def test_auto_window_prefers_a_phase_velocity_that_agreed_with_its_doppler_one(case_a, monkeypatch):
+    """With window="auto", an estimate that fell back to the Doppler bins (its phase velocity
+    disagreed with its own Doppler one) loses to one whose phase velocity agreed, even when its
+    fit claims the smaller spread; between two agreeing estimates the smaller spread wins."""
+    frame, _ = case_a[0]
+    real = YuanEstimator._estimate
+
+    def fake(source_hann, fit_std_hann, fit_std_none):
+        def estimate(self, frame, cfg):
+            r = real(self, frame, cfg)
+            hann = cfg.window == "hann"
+            diag = dict(r.diagnostics, velocity_source=source_hann if hann else "phase",
+                        velocity_inliers=20,
+                        fit_velocity_covariance=np.eye(3) * (fit_std_hann if hann else fit_std_none) ** 2)
+            return EgoMotion(r.time_s, r.velocity_mps, r.angular_velocity_radps, r.covariance, r.n_detections,
+                             r.valid, r.method, diag)
+        return estimate
+
+    monkeypatch.setattr(YuanEstimator, "_estimate", fake("doppler", 1e-2, 5e-2))
+    assert YuanEstimator().process_frame(frame).diagnostics["window"] == "none"
+    monkeypatch.setattr(YuanEstimator, "_estimate", fake("phase", 1e-2, 5e-2))
+    assert YuanEstimator().process_frame(frame).diagnostics["window"] == "hann"
