@@ -286,14 +286,24 @@ def cells_at(
     (k, n_virtual) complex64 array
         ``sum_l w_l profiles[p, l, m_k] exp(+j 2 pi n_k l / length)`` (Eq. 13 at the cell).
     """
-    n_v, length, n_b = profiles.shape
-    m = np.asarray(range_bins, dtype=np.int64) % n_b
+    return _at_steering(profiles, range_bins, _steering(profiles.shape[1], doppler_bins, window))
+
+
+def _steering(length: int, doppler_bins: ArrayLike, window: WindowName) -> NDArray[np.complex64]:
+    """(k, l) windowed slow-time DFT rows ``w_l exp(+j 2 pi n_k l / length)``."""
     n = np.asarray(doppler_bins, dtype=np.float64)
     steer = np.exp(2j * np.pi * np.outer(n, np.arange(length)) / length)  # (k, l)
     w = _window(window, length)
     if w is not None:
         steer = steer * w
-    steer = steer.astype(np.complex64)
+    return steer.astype(np.complex64)
+
+
+def _at_steering(
+    profiles: NDArray[np.complexfloating], range_bins: ArrayLike, steer: NDArray[np.complex64]
+) -> NDArray[np.complex64]:
+    """(k, n_virtual) values of the cells' range bins (wrapped) under the steering rows."""
+    m = np.asarray(range_bins, dtype=np.int64) % profiles.shape[2]
     gathered = profiles[:, :, m]  # (n_v, l, k)
     return np.einsum("plk,kl->kp", gathered, steer, optimize=True)
 
@@ -416,11 +426,10 @@ def values_at_frequency(
     values : (k, n_virtual) complex64 array
         The cells' values at their integer range bin and given Doppler bin.
     """
-    n_b = profiles.shape[2]
     m = np.asarray(range_bins, dtype=np.int64)
-    x0 = cells_at(profiles, m, doppler_bins, window)
-    minus, plus = cells_at(profiles, m - 1, doppler_bins, window), cells_at(profiles, m + 1, doppler_bins, window)
-    return m + _sub_bin_offset(x0, minus, plus, n_b, window), x0
+    steer = _steering(profiles.shape[1], doppler_bins, window)  # the same rows for the three range bins
+    x0, minus, plus = (_at_steering(profiles, bins, steer) for bins in (m, m - 1, m + 1))
+    return m + _sub_bin_offset(x0, minus, plus, profiles.shape[2], window), x0
 
 
 def effective_carrier_hz(radar: RadarConfig, range_m: ArrayLike, window: WindowName = "none") -> NDArray[np.float64]:

@@ -162,6 +162,10 @@ class DetectedCells:
     """(g,) first chirp of each group."""
     length: int
     """Chirps per group."""
+    detection_length: int
+    """Chirps of the group the cells were detected on: the long group's
+    ``starts[-1] + length - starts[0]`` with ``span_detection``, else ``length``; its Doppler
+    bin sets the resolution of ``doppler_bins`` and ``coarse_mps``."""
     array: ArrayGeometry
     """The live channels of the frame's array (dead ones left out), in ``values`` order."""
     range_bins: NDArray[np.int64]
@@ -432,6 +436,7 @@ def _measure_cells(
     return DetectedCells(
         starts=starts,
         length=int(length),
+        detection_length=int(detect_length),
         array=array,
         range_bins=m,
         doppler_bins=n,

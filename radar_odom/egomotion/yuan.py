@@ -311,7 +311,7 @@ class YuanEstimator:
         try:
             # 3. Coarse velocity from the Doppler bins, the phase differences' ambiguity
             # resolved with it, and the per-cell Doppler gate.
-            gated = self._gate_cells(cells, cfg, radar, sep, u0, u1, rng, basis_v, plane is not None)
+            gated = self._gate_cells(cells, cfg, radar, sep, rng, basis_v, plane is not None)
             n_cells = int(gated.m.size)
             # 4. Translation and rotation, alternated: each corrected with the other.
             motion = self._alternate_passes(gated, cfg, radar, sep, dt, rng, basis_v, normal, clock)
@@ -364,7 +364,7 @@ class YuanEstimator:
     # -- stages of _estimate ------------------------------------------------------------
 
     def _gate_cells(
-        self, cells: DetectedCells, cfg: YuanConfig, radar: RadarConfig, sep: int, u0: int, u1: int,
+        self, cells: DetectedCells, cfg: YuanConfig, radar: RadarConfig, sep: int,
         rng: np.random.Generator, basis_v: NDArray[np.float64] | None, linear: bool,
     ) -> "_GatedCells":
         """Step 3: the coarse Doppler fit, the phase differences' cycles, the per-cell Doppler gate.
@@ -379,8 +379,8 @@ class YuanEstimator:
         # Its inlier threshold: coarse_threshold_mps, at most coarse_threshold_bins of the
         # detection group's Doppler bin (a long group's finer bins give finer values, and
         # a loose threshold lets a wrong velocity along a weakly observed direction win).
-        detect_length = u1 + cfg.group_length - u0 if cfg.span_detection else cfg.group_length
-        coarse_threshold = min(cfg.coarse_threshold_mps, cfg.coarse_threshold_bins * radar.velocity_resolution_mps(detect_length))
+        bin_mps = radar.velocity_resolution_mps(cells.detection_length)
+        coarse_threshold = min(cfg.coarse_threshold_mps, cfg.coarse_threshold_bins * bin_mps)
         coarse_fit = self._fit(a_all[:, None, :], coarse[:, None], rng, a_all.shape[1], 1.0, coarse_threshold)
         coarse_v = _lift(coarse_fit.x, basis_v)
         # 3b. Phase differences (Eq. 25), ambiguity resolved, fine values u . v (Eq. 26).
@@ -390,10 +390,7 @@ class YuanEstimator:
         # 3c. A cell's own Doppler must agree with its fine value: otherwise it is a moving
         # target whose velocity happens to alias onto the static pattern (or a bad cell).
         # Never tighter than the sub-bin bias every Doppler value carries (doppler_bias_mps).
-        doppler_gate = min(
-            cfg.doppler_gate_mps,
-            max(cfg.doppler_gate_bins * radar.velocity_resolution_mps(detect_length), cfg.doppler_bias_mps),
-        )
+        doppler_gate = min(cfg.doppler_gate_mps, max(cfg.doppler_gate_bins * bin_mps, cfg.doppler_bias_mps))
         own = np.abs(fine - coarse) <= doppler_gate
         # A linear array's cell off its plane by more than half an ambiguity period gets the
         # wrong cycles from the in-plane coarse velocity and fails this gate: most cells
