@@ -383,7 +383,7 @@ def test_ekf_imu_doppler_only_radar_ahead_of_the_body(drive):
 
 def test_ekf_imu_with_the_vehicle_model(drive):
     truth, times, truth_poses, imu = drive
-    config = FusionConfig(vehicle=VehicleModel())
+    config = FusionConfig(vehicle=VehicleModel(slip_compliance_rad_per_mps2=0.0))  # the drive does not slip
     est = simulate_estimates(truth, times, DEFAULT_RADAR_STD, np.random.default_rng(1), extrinsics=EXTRINSICS)
     free = _run(EkfImuBackend, make_steps(est, EXTRINSICS), imu=imu)
     car = _run(EkfImuBackend, make_steps(est, EXTRINSICS, config), imu=imu, config=config)

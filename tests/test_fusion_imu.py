@@ -251,11 +251,17 @@ def test_radar_factor_drops_unobserved_components(drive):
 def test_vehicle_model_is_a_factor_of_its_own(drive):
     _, _, truth_poses, imu, estimates = drive
     n = 60
-    config = FusionConfig(vehicle=VehicleModel())
+    vehicle = VehicleModel(slip_compliance_rad_per_mps2=0.0)  # the seeded drive's body does not slip
+    config = FusionConfig(vehicle=vehicle)
     steps = make_steps(_doppler_only(estimates[:n]), EXTRINSICS, config)
     _, smoothed, backend = _run(steps, imu, config)
-    lateral = [backend.result.atPose3(X(k)).rotation().matrix().T @ backend.result.atVector(V(k)) for k in range(n + 1)]
-    assert np.max(np.abs(np.array(lateral)[:, 1:])) < 3 * VehicleModel().lateral_std_mps
+    lateral = np.array(
+        [backend.result.atPose3(X(k)).rotation().matrix().T @ backend.result.atVector(V(k)) for k in range(n + 1)]
+    )
+    # Within three of the statement's (turn-loosened) standard deviations of zero.
+    stds = [vehicle.lateral(step.twist[0], step.twist[5])[1] for step in steps]
+    assert np.all(np.abs(lateral[1:, 1]) < 3 * np.array(stds))
+    assert np.max(np.abs(lateral[:, 2])) < 3 * vehicle.vertical_std_mps
     pos, _ = pose_errors(smoothed, truth_poses[: n + 1])
     assert pos.max() < 0.05  # m over 1.2 s
 

@@ -146,14 +146,19 @@ def test_vehicle_model_gives_the_yaw_rate_of_a_doppler_only_radar_through_its_le
     yaw_rate * 2 m; with the car model the yaw rate follows from the latter, to within the
     radar's velocity noise over the lever arm; without it the yaw rate is just the 1 rad/s prior's 0."""
     from radar_odom.fusion.base import StepBuilder
-    from radar_odom.motion import PiecewiseTwistTrajectory, se3_exp
+    from radar_odom.motion import PiecewiseTwistTrajectory, so3_exp
 
     rng = np.random.default_rng(3)
-    mounting = se3_exp([2.0, -0.9, 0.5, 0.0, 0.0, -np.pi / 2])
+    mounting = np.eye(4)  # 2 m ahead of the rear axle, 0.9 m to the right, looking right
+    mounting[:3, :3] = so3_exp([0.0, 0.0, -np.pi / 2])
+    mounting[:3, 3] = (2.0, -0.9, 0.5)
     n, dt = 200, 0.0185
     knots = np.arange(n + 1) * dt
     yaw_rate = 0.3 * np.sin(np.arange(n) * dt)
-    twists = np.column_stack([np.full(n, 10.0), np.zeros((n, 4)), yaw_rate])
+    vx = 10.0
+    true_compliance = 0.0045  # rad per m/s^2, inside the model's stated 0.0053 +- 0.0027
+    slip = -true_compliance * vx**2 * yaw_rate  # the rear axle slips outwards in the turn
+    twists = np.column_stack([np.full(n, vx), slip, np.zeros((n, 3)), yaw_rate])
     truth = PiecewiseTwistTrajectory(knots, twists)
     times = (knots[:-1] + knots[1:]) / 2
     std_v = 0.01
@@ -163,24 +168,35 @@ def test_vehicle_model_gives_the_yaw_rate_of_a_doppler_only_radar_through_its_le
         EgoMotion(e.time_s, e.velocity_mps, np.zeros(3), np.diag([std_v**2] * 3 + [UNOBSERVED_VARIANCE] * 3), 30, True)
         for e in est
     ]
-    car = StepBuilder(mounting, FusionConfig(vehicle=VehicleModel()))
+    vehicle = VehicleModel()
+    car = StepBuilder(mounting, FusionConfig(vehicle=vehicle))
     free = StepBuilder(mounting, FusionConfig())
-    car_wz = np.array([car.push(e, t - dt / 2, t + dt / 2).twist[5] for e, t in zip(doppler, times)])
+    car_steps = [car.push(e, t - dt / 2, t + dt / 2) for e, t in zip(doppler, times)]
+    car_wz = np.array([s.twist[5] for s in car_steps])
+    car_sd = np.array([np.sqrt(s.covariance[5, 5]) for s in car_steps])
     free_wz = np.array([free.push(e, t - dt / 2, t + dt / 2).twist[5] for e, t in zip(doppler, times)])
-    # Lateral slip allowed by the model (0.05 m/s) is not present in the truth, so the error is
-    # the radar noise over the lever arm: std_v / 2 m, with a margin of 4 sigma.
-    assert np.sqrt(np.mean((car_wz - yaw_rate) ** 2)) < 4 * std_v / 2.0
+    # The lever arm's 2 m less the slip's D0 vx^2 = 0.53 m: the radar's lateral velocity
+    # gives wz to about std_v / 1.47 m plus the compliance's error (0.0008 vx^2 wz / 1.47 m);
+    # the claimed standard deviation covers both.
+    err = car_wz - yaw_rate
+    assert np.sqrt(np.mean(err**2)) < 0.03
+    assert np.mean((err / car_sd) ** 2) < 2.0  # honest: within its claim
     assert np.sqrt(np.mean((free_wz - yaw_rate) ** 2)) > 0.1  # the free body does not know it
+    # With the compliance known, the error is the radar noise over the 1.55 m: 4 sigma.
+    exact = StepBuilder(mounting, FusionConfig(vehicle=VehicleModel(slip_compliance_rad_per_mps2=true_compliance)))
+    exact_wz = np.array([exact.push(e, t - dt / 2, t + dt / 2).twist[5] for e, t in zip(doppler, times)])
+    assert np.sqrt(np.mean((exact_wz - yaw_rate) ** 2)) < 4 * std_v / (2.0 - true_compliance * vx**2)
     kw = dict(extrinsics=mounting, initial_pose=truth.poses(np.array([0.0]))[0])
     bounds = np.append(times - dt / 2, times[-1] + dt / 2)
     true_poses = truth.poses(bounds)
-    with_car = fuse(doppler, "dead-reckoning", config=FusionConfig(vehicle=VehicleModel()), **kw)
+    with_car = fuse(doppler, "dead-reckoning", config=FusionConfig(vehicle=vehicle), **kw)
     err_car = pose_errors(with_car, true_poses)[0]
     err_free = pose_errors(fuse(doppler, "dead-reckoning", **kw), true_poses)[0]
-    # The end position is within its own claimed uncertainty (which allows the model's side
-    # slip, absent here), and the free body, integrating a zero yaw rate, is metres off.
+    # The end position is within its own claimed uncertainty (the compliance's error turns
+    # the heading by about 0.03 rad over the drive), and the free body, integrating a zero
+    # yaw rate, is several times further off.
     assert err_car[-1] < 4 * np.sqrt(np.trace(with_car.covariances[-1][:3, :3]))
-    assert err_car[-1] < 0.2 and err_free[-1] > 1.0
+    assert err_car[-1] < 0.25 * err_free[-1]
 
 
 @pytest.mark.parametrize("backend", ["dead-reckoning", "ekf", "gtsam-batch", "gtsam-isam2"])

@@ -254,4 +254,6 @@ def test_real_drive_scatterers_and_truth():
     truth = drive.truth(k)
     car = drive.car.twists([drive.mid_time_s(k)])[0]
     assert truth.velocity_mps[1] == pytest.approx(car[0] - car[5] * drive.config.mounting.y_m)
-    assert truth.velocity_mps[0] == pytest.approx(-car[5] * drive.config.mounting.x_m)
+    assert truth.velocity_mps[0] == pytest.approx(-(car[1] + car[5] * drive.config.mounting.x_m))
+    # The rear axle slips outwards in the turn by the stated compliance: vy = -D vx^2 wz.
+    assert car[1] == pytest.approx(-drive.config.side_slip_rad_per_mps2 * car[0] ** 2 * car[5])

@@ -146,42 +146,86 @@ class VehicleDynamics:
 class VehicleModel:
     """A wheeled vehicle whose body frame sits at the rear axle, x forward, z up.
 
-    Such a body neither slides sideways nor moves vertically, and barely rolls or pitches:
-    its twist is (vx, 0, 0, 0, 0, wz) up to the small deviations below, which enter as a
-    zero-mean prior on those four components, fused once with each radar estimate (in
-    information form, see :class:`StepBuilder`). Through the radar's lever arm this gives
-    the yaw rate from the lateral velocity of a radar that does not observe rotation
-    (Kellner et al., ITSC 2013: a single Doppler radar mounted away from the rear axle),
-    and a 3-D estimator's own rotation combines with it by its covariance: nothing is
-    counted twice.
+    Such a body barely moves vertically, rolls or pitches, and slides sideways only as much
+    as its rear tyres need slip angle to carry the lateral acceleration: in a steady turn
+    the rear axle's velocity points outwards by ``beta = D a_y`` with ``a_y = vx wz`` (the
+    rear axle's cornering compliance ``D``: 1.5-4.5 deg/g for passenger cars, i.e.
+    0.0027-0.008 rad per m/s^2; 0.0045 fitted on a recorded RadarScenes drive by
+    ``python evaluation/side_slip_fit.py``). The model's lateral statement is therefore
+
+        vy + D0 vx^2 wz = 0  with standard deviation  sqrt(s0^2 + (sD vx^2 wz)^2),
+
+    ``D0`` the stated compliance (default the middle of passenger cars' range), ``sD``
+    its uncertainty and ``s0`` the slip of straight driving (crosswind, road camber): tight on
+    a straight road, loose in a turn, where the yaw rate must come from elsewhere (a
+    gyroscope, the estimator's own rotation). With the vertical, roll and pitch statements
+    these enter as a prior fused once with each radar estimate (in information form, see
+    :class:`StepBuilder`). Through the radar's lever arm this gives the yaw rate from the
+    lateral velocity of a radar that does not observe rotation (Kellner et al., ITSC 2013:
+    a single Doppler radar mounted away from the rear axle), and a 3-D estimator's own
+    rotation combines with it by its covariance: nothing is counted twice.
 
     Raises
     ------
     ConfigError
-        If a field is not a finite positive number.
+        If a standard deviation is not a finite positive number, or
+        ``slip_compliance_rad_per_mps2`` is not a finite number.
     """
 
-    lateral_std_mps: float = 0.05
-    """Body lateral velocity at the rear axle [m/s] (side slip: about 0.2 deg at 15 m/s in
-    normal driving)."""
+    lateral_std_mps: float = 0.02
+    """Body lateral velocity at the rear axle on a straight road [m/s] (crosswind and road
+    camber: a side force of 1-2 % of the weight, about 0.1 deg of slip at 10 m/s)."""
     vertical_std_mps: float = 0.05
     """Body vertical velocity [m/s] (suspension travel)."""
     roll_rate_std_radps: float = 0.05
     """Body roll rate [rad/s]."""
     pitch_rate_std_radps: float = 0.05
     """Body pitch rate [rad/s] (braking and bumps)."""
+    slip_compliance_rad_per_mps2: float = math.radians(3.0) / 9.80665
+    """Stated rear-axle cornering compliance ``D0`` [rad per m/s^2]: the slip angle per unit
+    lateral acceleration, outwards. Default 3 deg/g (0.0053), the middle of passenger
+    cars' range; a user who has measured the car's sets it here (0: no slip expected)."""
+    slip_compliance_std_rad_per_mps2: float = math.radians(1.5) / 9.80665
+    """Uncertainty ``sD`` of the compliance [rad per m/s^2]: 1.5 deg/g (0.0027), so that
+    ``D0 +- sD`` spans passenger cars' 1.5-4.5 deg/g."""
 
     def __post_init__(self) -> None:
-        for name in ("lateral_std_mps", "vertical_std_mps", "roll_rate_std_radps", "pitch_rate_std_radps"):
+        for name in ("lateral_std_mps", "vertical_std_mps", "roll_rate_std_radps", "pitch_rate_std_radps",
+                     "slip_compliance_std_rad_per_mps2"):
             _require_positive("VehicleModel", name, getattr(self, name))
+        d0 = self.slip_compliance_rad_per_mps2
+        if isinstance(d0, bool) or not isinstance(d0, (int, float)) or not math.isfinite(d0):
+            raise ConfigError(f"VehicleModel.slip_compliance_rad_per_mps2: expected a finite number, got {d0!r}")
 
     @property
     def twist_std(self) -> NDArray[np.float64]:
-        """(6,) prior standard deviations on (vx, vy, vz, wx, wy, wz); inf where there is none."""
+        """(6,) prior standard deviations on (vx, vy, vz, wx, wy, wz) on a straight road; inf
+        where there is none (the lateral one in a turn: :meth:`lateral`)."""
         return np.array(
             [math.inf, self.lateral_std_mps, self.vertical_std_mps, self.roll_rate_std_radps,
              self.pitch_rate_std_radps, math.inf]
         )
+
+    def lateral(self, vx_mps: float, yaw_rate_radps: float) -> tuple[float, float]:
+        """The lateral statement ``vy + c wz = 0 +- std`` at a forward speed and yaw rate.
+
+        Parameters
+        ----------
+        vx_mps : float
+            Forward speed of the body [m/s] (the linearisation point of ``vx^2``).
+        yaw_rate_radps : float
+            Yaw rate [rad/s] (sets how loose the statement is).
+
+        Returns
+        -------
+        c : float
+            ``D0 vx^2`` [m]: the coefficient of ``wz``.
+        std : float
+            ``sqrt(s0^2 + (sD vx^2 wz)^2)`` [m/s].
+        """
+        v2 = float(vx_mps) ** 2
+        c = self.slip_compliance_rad_per_mps2 * v2
+        return c, math.hypot(self.lateral_std_mps, self.slip_compliance_std_rad_per_mps2 * v2 * float(yaw_rate_radps))
 
 
 def _require_positive(owner: str, name: str, value: object) -> None:
@@ -262,9 +306,10 @@ class FusionConfig:
 
     @property
     def body_prior_information(self) -> NDArray[np.float64] | None:
-        """(6,) diagonal information of the zero-mean body-twist prior fused with each radar
-        estimate: the tighter of ``twist_prior_std`` and the vehicle model per component
-        (0 where neither says anything); None when there is none."""
+        """(6,) diagonal information of the zero-mean body-twist prior on a straight road:
+        the tighter of ``twist_prior_std`` and the vehicle model per component (0 where
+        neither says anything); None when there is none. In a turn the vehicle's lateral
+        statement loosens and couples vy with wz: :meth:`body_prior_information_at`."""
         stds = []
         if self.twist_prior_std is not None:
             stds.append(np.asarray(self.twist_prior_std, dtype=np.float64))
@@ -273,6 +318,38 @@ class FusionConfig:
         if not stds:
             return None
         return 1.0 / np.min(stds, axis=0) ** 2
+
+    def body_prior_information_at(self, body_twist: ArrayLike) -> NDArray[np.float64] | None:
+        """(6, 6) information of the body-twist prior at a body twist (v, omega).
+
+        As :attr:`body_prior_information`, but the vehicle model's lateral statement is the
+        row ``vy + c wz = 0`` of :meth:`VehicleModel.lateral` at the twist's forward speed and
+        yaw rate; None when there is no prior.
+
+        Parameters
+        ----------
+        body_twist : (6,) array
+            Where to take ``vx`` and ``wz`` [m/s, rad/s].
+
+        Returns
+        -------
+        (6, 6) array or None
+        """
+        diag = self.body_prior_information
+        if diag is None:
+            return None
+        if self.vehicle is None:
+            return np.diag(diag)
+        stds = [self.vehicle.twist_std.copy()]
+        stds[0][1] = math.inf
+        if self.twist_prior_std is not None:
+            stds.append(np.asarray(self.twist_prior_std, dtype=np.float64))
+        info = np.diag(1.0 / np.min(stds, axis=0) ** 2)
+        twist = np.asarray(body_twist, dtype=np.float64)
+        c, std = self.vehicle.lateral(twist[0], twist[5])
+        row = np.zeros(6)
+        row[1], row[5] = 1.0, c
+        return info + np.outer(row, row) / std**2
 
 
 @dataclass(frozen=True, eq=False)
@@ -619,8 +696,10 @@ class StepBuilder:
 
     Each valid estimate is fused, in information form and in the radar frame (where its
     covariance is best conditioned), with the zero-mean body-twist prior of the
-    configuration (:attr:`FusionConfig.body_prior_information`: the rotation bound and, when
-    set, the vehicle model), then mapped to the body with the extrinsics. An invalid
+    configuration (:meth:`FusionConfig.body_prior_information_at`: the rotation bound and,
+    when set, the vehicle model, whose lateral statement is taken at the speed and yaw rate
+    of a first fusion with its straight-road form), then mapped to the body with the
+    extrinsics. An invalid
     estimate claims nothing: its interval is bridged from the past only, at the last valid
     body twist with ``bridge_inflation`` times its covariance plus the motion prior's growth
     since it (``twist_psd * elapsed``); before any valid estimate, at zero twist with
@@ -646,6 +725,7 @@ class StepBuilder:
         info = self.config.body_prior_information
         # The body prior's information seen from the radar: A^T Lambda_b A.
         self._prior_radar = None if info is None else self._adjoint.T @ np.diag(info) @ self._adjoint
+        self._vehicle = self.config.vehicle is not None
         self._last: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
 
     def push(self, estimate: EgoMotion, t_start_s: float, t_end_s: float) -> RadarStep:
@@ -684,7 +764,14 @@ class StepBuilder:
             return RadarStep(float(t_start_s), float(t_end_s), twist.copy(), cov, False)
         cov_r = _check_covariance(estimate) + _TWIST_VARIANCE_FLOOR * np.eye(6)
         twist_r = estimate.twist
-        if self._prior_radar is not None:
+        if self._vehicle:
+            # The vehicle's lateral statement depends on the speed and yaw rate it constrains:
+            # fuse at the straight-road statement, then again (from the estimate) at the
+            # speed and yaw rate that gave.
+            first, _ = apply_twist_prior(twist_r, cov_r, self._prior_radar)
+            info_b = self.config.body_prior_information_at(self._adjoint @ first)
+            twist_r, cov_r = apply_twist_prior(twist_r, cov_r, self._adjoint.T @ info_b @ self._adjoint)
+        elif self._prior_radar is not None:
             twist_r, cov_r = apply_twist_prior(twist_r, cov_r, self._prior_radar)
         twist_b, cov_b = self._adjoint @ twist_r, self._adjoint @ cov_r @ self._adjoint.T
         cov_b = (cov_b + cov_b.T) / 2

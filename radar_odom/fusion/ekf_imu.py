@@ -628,16 +628,35 @@ class RadarInertialEkf:
             self._correct(y, h, r * robust_inflation(gate.nis, robust, robust_k))
         return gate
 
-    def update_vehicle(self, vehicle: VehicleModel) -> None:
-        """Correct with the pseudo-measurement ``(R^T v)_{y,z} = 0`` of a wheeled vehicle.
+    def update_vehicle(self, vehicle: VehicleModel, gyro_mean_radps: ArrayLike | None = None) -> None:
+        """Correct with the pseudo-measurements of a wheeled vehicle: ``(R^T v)_y + c wz = 0``
+        (lateral, :meth:`VehicleModel.lateral`) and ``(R^T v)_z = 0`` (vertical).
 
         Parameters
         ----------
         vehicle : VehicleModel
-            Its ``lateral_std_mps`` and ``vertical_std_mps`` [m/s] are the measurement noise.
+            Gives the lateral statement and ``vertical_std_mps`` [m/s].
+        gyro_mean_radps : (3,) array, optional
+            Mean gyroscope reading over the step [rad/s]; the yaw rate ``wz`` is its z
+            component less the estimated bias. None: a straight road (``wz = 0``).
         """
-        r = np.diag([vehicle.lateral_std_mps**2, vehicle.vertical_std_mps**2])
-        self._correct(-vehicle_measurement(self.state), vehicle_measurement_jacobian(self.state), r)
+        st = self.state
+        h = vehicle_measurement_jacobian(st)
+        v_body = st.rotation.T @ st.velocity_mps
+        wz = 0.0 if gyro_mean_radps is None else float(np.asarray(gyro_mean_radps)[2] - st.biases[5])
+        c, lateral_std = vehicle.lateral(v_body[0], wz)
+        y = -vehicle_measurement(st)
+        if c != 0.0:
+            # d(c wz)/dx: c = D0 vx^2 moves with vx (row x of R^T v), wz with the gyro bias.
+            full = np.zeros((3, STATE_DIM))
+            full[:, V_] = st.rotation.T
+            full[:, TH] = hat(v_body)
+            h = h.copy()
+            h[0] += 2 * vehicle.slip_compliance_rad_per_mps2 * v_body[0] * wz * full[0]
+            h[0, BG.start + 2] -= c
+            y[0] -= c * wz
+        r = np.diag([lateral_std**2, vehicle.vertical_std_mps**2])
+        self._correct(y, h, r)
 
 
 @register_backend("ekf-imu")
@@ -759,7 +778,7 @@ class EkfImuBackend:
             if gate.rejected:
                 self.rejected_steps.append(len(self.gates))
             if self.config.vehicle is not None:
-                ekf.update_vehicle(self.config.vehicle)
+                ekf.update_vehicle(self.config.vehicle, gyro_mean)
         self.gates.append(gate)
         ekf.propagate(second)
         self._times.append(step.t_end_s)

@@ -86,10 +86,12 @@ _VELOCITY_PRIOR_STD_MPS = 30.0
 so that the first radar estimate is counted by its own factor only."""
 _RADAR_VARIANCE_FLOOR = 1e-12
 """Variance added to every observed radar twist component [SI^2] (noiseless inputs stay invertible)."""
-_ISAM2_RELINEARIZE_THRESHOLD = 0.1
-"""iSAM2 relinearises a variable whose update exceeds this (any component, SI units): the
-problem is nearly linear, 0.1 gives the online poses of 1e-3 to 4 digits on the seeded
-drive at a fifth of the time per step; the smoothed solution is relinearised by LM anyway."""
+_ISAM2_RELINEARIZE_THRESHOLD = 1e-3
+"""iSAM2 relinearises a variable whose update exceeds this (any component, SI units: 1 mm,
+1 mrad, 1 mm/s). 0.1 was enough on the smooth seeded drive but not on a recorded one at
+20 m/s, where a heading corrected by a few mrad long after it was linearised moves the
+velocity's world direction: online ATE 1.75 times dead reckoning's at 0.1, 0.35 at 1e-3
+(sequence_105 with yuan's estimates), for twice the time per step."""
 _ISAM2_RELINEARIZE_SKIP = 1
 """iSAM2 checks for relinearisation every this many updates."""
 _LM_MAX_ITERATIONS = 100
@@ -735,10 +737,21 @@ def radar_twist_factor(keys: tuple[int, int, int, int], step: RadarStep, config:
     return gtsam.CustomFactor(_noise(marginal, config, robust=True), list(keys), partial(error_radar_twist, model))
 
 
+def _mean_yaw_rate(imu: ImuMeasurements, t0: float, t1: float) -> float:
+    """Mean z gyroscope reading over ``[t0, t1]`` [rad/s] (samples hold until the next)."""
+    t = imu.times_s
+    lo = max(int(np.searchsorted(t, t0, side="right")) - 1, 0)
+    hi = int(np.searchsorted(t, t1, side="left"))
+    edges = np.clip(np.append(t[lo:hi], np.inf), t0, t1)
+    weights = np.diff(edges)
+    total = weights.sum()
+    return float(weights @ imu.gyro_radps[lo:hi, 2] / total) if total > 0 else 0.0
+
+
 def error_vehicle_velocity(
-    this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None
+    this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None, slip: tuple[float, float] = (0.0, 0.0)
 ) -> NDArray[np.float64]:
-    """Vehicle factor on ``(X, V)``: the body's lateral and vertical velocity ``(R^T V)[1:3]`` (2,).
+    """Vehicle factor on ``(X, V)``: ``((R^T V)_y + D0 vx^2 wz, (R^T V)_z)`` (2,).
 
     Parameters
     ----------
@@ -747,14 +760,18 @@ def error_vehicle_velocity(
     values : gtsam.Values
         Current estimates of the variables.
     jacobians : list or None
-        Filled when not None: rows 1-2 of ``[[R^T V]_x, 0]`` (2, 6) for the pose and of
-        ``R^T`` (2, 3) for the velocity.
+        Filled when not None: for the pose rows 1-2 of ``[[R^T V]_x, 0]`` (2, 6), for the
+        velocity rows 1-2 of ``R^T`` (2, 3), the lateral row plus ``2 D0 vx wz`` times row 0.
+    slip : (float, float)
+        ``(D0, wz)``: the stated rear-axle compliance [rad per m/s^2] and the yaw rate the
+        gyroscope gave over the step [rad/s] (:meth:`~radar_odom.fusion.base.VehicleModel.lateral`).
 
     Returns
     -------
     (2,) array
-        Body (vy, vz) [m/s]; the vehicle model says zero.
+        Body lateral statement and vertical velocity [m/s]; the vehicle model says zero.
     """
+    d0, wz = slip
     pose = values.atPose3(this.keys()[0])
     vel = values.atVector(this.keys()[1])
     rt = pose.rotation().matrix().T
@@ -762,20 +779,29 @@ def error_vehicle_velocity(
     if jacobians is not None:
         h_pose = np.zeros((3, 6))
         h_pose[:, :3] = hat(v_body)
+        h_vel = rt.copy()
+        k = 2 * d0 * v_body[0] * wz
+        h_pose[1] += k * h_pose[0]
+        h_vel[1] += k * h_vel[0]
         jacobians[0] = h_pose[1:]
-        jacobians[1] = rt[1:]
-    return v_body[1:]
+        jacobians[1] = h_vel[1:]
+    return np.array([v_body[1] + d0 * v_body[0] ** 2 * wz, v_body[2]])
 
 
-def vehicle_velocity_factor(pose_key: int, vel_key: int, config: FusionConfig) -> gtsam.CustomFactor:
-    """The vehicle model's zero lateral and vertical body velocity (see :func:`error_vehicle_velocity`).
+def vehicle_velocity_factor(
+    pose_key: int, vel_key: int, config: FusionConfig, vx_mps: float = 0.0, yaw_rate_radps: float = 0.0
+) -> gtsam.CustomFactor:
+    """The vehicle model's lateral and vertical statements (see :func:`error_vehicle_velocity`).
 
     Parameters
     ----------
     pose_key, vel_key : int
         Keys of the pose and world velocity at one boundary.
     config : FusionConfig
-        ``config.vehicle`` gives ``lateral_std_mps`` and ``vertical_std_mps`` [m/s].
+        ``config.vehicle`` gives the lateral statement and ``vertical_std_mps`` [m/s].
+    vx_mps, yaw_rate_radps : float
+        Forward speed [m/s] and gyroscope yaw rate [rad/s] at which the lateral statement is
+        taken (:meth:`~radar_odom.fusion.base.VehicleModel.lateral`); 0: a straight road.
 
     Returns
     -------
@@ -788,8 +814,12 @@ def vehicle_velocity_factor(pose_key: int, vel_key: int, config: FusionConfig) -
     """
     if config.vehicle is None:
         raise ConfigError("gtsam-imu: expected FusionConfig.vehicle for a vehicle factor, got None")
-    sigmas = np.array([config.vehicle.lateral_std_mps, config.vehicle.vertical_std_mps])
-    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(sigmas), [pose_key, vel_key], error_vehicle_velocity)
+    _, lateral_std = config.vehicle.lateral(vx_mps, yaw_rate_radps)
+    sigmas = np.array([lateral_std, config.vehicle.vertical_std_mps])
+    slip = (config.vehicle.slip_compliance_rad_per_mps2, float(yaw_rate_radps))
+    return gtsam.CustomFactor(
+        gtsam.noiseModel.Diagonal.Sigmas(sigmas), [pose_key, vel_key], partial(error_vehicle_velocity, slip=slip)
+    )
 
 
 @register_backend("gtsam-imu")
@@ -911,7 +941,9 @@ class GraphImu:
             if radar is not None:
                 graph.add(radar)
         if self.config.vehicle is not None:
-            graph.add(vehicle_velocity_factor(X(k + 1), V(k + 1), self.config))
+            v_body = predicted.pose().rotation().matrix().T @ np.asarray(predicted.velocity(), dtype=np.float64)
+            wz = _mean_yaw_rate(self.imu, step.t_start_s, step.t_end_s) - float(bias_k.gyroscope()[2])
+            graph.add(vehicle_velocity_factor(X(k + 1), V(k + 1), self.config, float(v_body[0]), wz))
         values.insert(X(k + 1), predicted.pose())
         values.insert(V(k + 1), predicted.velocity())
         values.insert(Bk(k + 1), bias_k)

@@ -211,6 +211,13 @@ class DriveConfig:
     """Noise and accuracy of the simulator (default 20 dB per-sample SNR)."""
     trajectory: TrajectoryMode = "odometry"
     """How the car's ground truth is made from the odometry."""
+    side_slip_rad_per_mps2: float = 0.0045
+    """The car's rear-axle cornering compliance [rad per m/s^2]: in a turn its rear axle
+    slips outwards by this angle per unit lateral acceleration, as a real car's does
+    (:meth:`~radar_odom.scenes.radarscenes.CarTrajectory.with_side_slip`); 0.0045 (2.5 deg/g)
+    is what ``python evaluation/side_slip_fit.py`` fits on a recorded RadarScenes drive, in
+    the 1.5-4.5 deg/g of passenger cars. Odometry records only speed and yaw rate, so without
+    it the simulated car would follow the no-slip model exactly; 0 restores that."""
     azimuth_fov_deg: float = 60.0
     """Half-width of the field of view in azimuth [deg]."""
     elevation_fov_deg: float = 60.0
@@ -254,6 +261,7 @@ class DriveConfig:
             raise ConfigError(
                 f"DriveConfig.max_scatterers must be a positive integer, got {self.max_scatterers!r}"
             )
+        _finite("DriveConfig", "side_slip_rad_per_mps2", self.side_slip_rad_per_mps2)
         if self.trajectory not in ("odometry", "poses"):
             raise ConfigError(
                 f"DriveConfig.trajectory must be 'odometry' or 'poses', got {self.trajectory!r}"
@@ -564,9 +572,12 @@ class Drive:
             From reading the sequence's detections (see :func:`build_scatterers`).
         """
         config = config or DriveConfig()
-        car = sequence.car_trajectory(config.trajectory)
+        recorded = sequence.car_trajectory(config.trajectory)
+        # The detections were made from the recorded poses: they place the scatterers; the
+        # virtual car then drives with its tyres' side slip.
+        scat = build_scatterers(sequence, recorded, config.scatterers)
+        car = recorded.with_side_slip(config.side_slip_rad_per_mps2)
         radar_traj = car.to_piecewise_twist(config.mounting.pose)
-        scat = build_scatterers(sequence, car, config.scatterers)
         start = sequence.start_s if config.start_s is None else max(float(config.start_s), sequence.start_s)
         stop = sequence.stop_s if config.stop_s is None else min(float(config.stop_s), sequence.stop_s)
         radar = config.radar

@@ -500,6 +500,43 @@ class CarTrajectory:
             raise ConfigError(f"CarTrajectory mode must be 'odometry' or 'poses', got {mode!r}")
         return cls(t, x, y, yaw, vx, vy, w, mode)
 
+    def with_side_slip(self, compliance_rad_per_mps2: float) -> "CarTrajectory":
+        """The same drive with the rear axle slipping outwards in turns as a real car's does.
+
+        A tyre carries a side force only at a slip angle; at the rear axle that angle grows
+        with the lateral acceleration ``a_y = vx wz``: ``beta = D a_y`` (``D`` the rear axle's
+        cornering compliance), so each segment's lateral velocity becomes
+        ``vy - D vx^2 wz``. Forward speed, yaw rate and headings are kept; the positions are
+        integrated again from the first knot.
+
+        Parameters
+        ----------
+        compliance_rad_per_mps2 : float
+            ``D`` [rad per m/s^2]; 0 returns the trajectory unchanged.
+
+        Returns
+        -------
+        CarTrajectory
+
+        Raises
+        ------
+        ConfigError
+            If the compliance is not a finite number.
+        """
+        d = compliance_rad_per_mps2
+        if isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d):
+            raise ConfigError(f"CarTrajectory.with_side_slip: expected a finite compliance, got {d!r}")
+        if d == 0:
+            return self
+        vx, w = self.vx_mps, self.yaw_rate_radps
+        vy = self.vy_mps - d * vx * vx * w
+        dt = np.diff(self.times_s)
+        zeros = np.zeros_like(dt)
+        ex, ey, _ = _arc(zeros, zeros, self.yaw_rad[:-1], vx, vy, w, dt)
+        x = self.x_m[0] + np.concatenate([[0.0], np.cumsum(ex)])
+        y = self.y_m[0] + np.concatenate([[0.0], np.cumsum(ey)])
+        return CarTrajectory(self.times_s, x, y, self.yaw_rad, vx, vy, w, self.mode)
+
     def segment_index(self, times_s: ArrayLike) -> NDArray[np.intp]:
         """Segment holding each time (clamped to the first and last segment).
 
