@@ -30,6 +30,7 @@ from radar_odom.fusion.ekf_imu import (
     robust_inflation,
     so3_right_jacobian,
     vehicle_measurement,
+    vehicle_statement,
     vehicle_measurement_jacobian,
 )
 from radar_odom.fusion.synthetic import (
@@ -179,6 +180,20 @@ def test_vehicle_measurement_jacobian_matches_numeric():
     state = _random_state(np.random.default_rng(RNG_SEED + 4))
     num = _central(lambda dx: vehicle_measurement(state.retract(dx)), np.zeros(STATE_DIM))
     np.testing.assert_allclose(vehicle_measurement_jacobian(state), num, atol=1e-7)
+
+
+@pytest.mark.parametrize("compliance", [0.0, 0.0053, 0.02])
+def test_vehicle_statement_jacobian_matches_numeric(compliance):
+    state = _random_state(np.random.default_rng(RNG_SEED + 6))
+    vehicle = VehicleModel(slip_compliance_rad_per_mps2=compliance)
+    gyro = np.array([0.01, -0.02, 0.3])
+    num = _central(lambda dx: -vehicle_statement(state.retract(dx), vehicle, gyro)[0], np.zeros(STATE_DIM))
+    innovation, h, noise = vehicle_statement(state, vehicle, gyro)
+    np.testing.assert_allclose(h, num, atol=1e-6)
+    v_body = state.rotation.T @ state.velocity_mps
+    wz = gyro[2] - state.gyro_bias_radps[2]
+    np.testing.assert_allclose(-innovation, [v_body[1] + compliance * v_body[0] ** 2 * wz, v_body[2]], atol=1e-12)
+    assert noise[0, 0] == pytest.approx(vehicle.lateral(v_body[0], wz)[1] ** 2)
 
 
 def test_pose_perturbation_jacobian_matches_numeric():

@@ -335,13 +335,51 @@ def partial_err(model):
     return lambda this, values, jac: error_radar_twist(model, this, values, jac)
 
 
-def test_vehicle_velocity_factor_jacobians():
+@pytest.mark.parametrize("slip", [(0.0, 0.0), (0.0053, 0.3), (0.02, -0.5)])
+def test_vehicle_velocity_factor_jacobians(slip):
     rng = np.random.default_rng(12)
     poses, vels = [gtsam.Pose3.Expmap(rng.normal(size=6))], [rng.normal(size=3) * 5]
     keys = [X(0), V(0)]
-    _, jac = _eval(error_vehicle_velocity, keys, _values(poses, vels), True)
+    err = lambda this, values, jac: error_vehicle_velocity(this, values, jac, slip=slip)  # noqa: E731
+    value, jac = _eval(err, keys, _values(poses, vels), True)
+    v_body = poses[0].rotation().matrix().T @ vels[0]
+    d0, wz = slip
+    np.testing.assert_allclose(value, [v_body[1] + d0 * v_body[0] ** 2 * wz, v_body[2]], atol=1e-12)
     for which in range(2):
-        np.testing.assert_allclose(jac[which], _numeric(error_vehicle_velocity, keys, poses, vels, which), atol=1e-7)
+        np.testing.assert_allclose(jac[which], _numeric(err, keys, poses, vels, which), atol=1e-6)
+
+
+def test_vehicle_model_statement_loosens_in_a_turn():
+    vehicle = VehicleModel()
+    c, std = vehicle.lateral(10.0, 0.0)
+    assert c == pytest.approx(vehicle.slip_compliance_rad_per_mps2 * 100.0)
+    assert std == pytest.approx(vehicle.lateral_std_mps)  # straight road
+    _, turning = vehicle.lateral(10.0, 0.3)  # 3 m/s^2 of lateral acceleration
+    assert turning == pytest.approx(np.hypot(vehicle.lateral_std_mps, vehicle.slip_compliance_std_rad_per_mps2 * 30.0))
+    assert vehicle.lateral(-10.0, -0.3) == pytest.approx(vehicle.lateral(10.0, 0.3))
+    # Passenger cars' 1.5-4.5 deg/g is D0 -+ sD.
+    g = 9.80665
+    lo = vehicle.slip_compliance_rad_per_mps2 - vehicle.slip_compliance_std_rad_per_mps2
+    hi = vehicle.slip_compliance_rad_per_mps2 + vehicle.slip_compliance_std_rad_per_mps2
+    assert np.degrees([lo * g, hi * g]) == pytest.approx([1.5, 4.5])
+    with pytest.raises(ConfigError, match="slip_compliance_rad_per_mps2: expected a finite number, got True"):
+        VehicleModel(slip_compliance_rad_per_mps2=True)
+    with pytest.raises(ConfigError, match="slip_compliance_std_rad_per_mps2"):
+        VehicleModel(slip_compliance_std_rad_per_mps2=0.0)
+
+
+def test_body_prior_couples_the_lateral_velocity_with_the_yaw_rate():
+    no_slip = FusionConfig(vehicle=VehicleModel(slip_compliance_rad_per_mps2=0.0))
+    straight = no_slip.body_prior_information_at([10.0, 0, 0, 0, 0, 0])
+    np.testing.assert_allclose(straight, np.diag(no_slip.body_prior_information), rtol=1e-12)
+    config = FusionConfig(vehicle=VehicleModel())
+    turn = config.body_prior_information_at([10.0, 0, 0, 0, 0, 0.3])
+    c, std = config.vehicle.lateral(10.0, 0.3)
+    # The lateral statement vy + c wz: its row and the 1 rad/s rotation bound on wz.
+    assert turn[1, 1] == pytest.approx(1 / std**2)
+    assert turn[1, 5] == pytest.approx(c / std**2)
+    assert turn[5, 5] == pytest.approx(c**2 / std**2 + 1.0)
+    assert FusionConfig(twist_prior_std=None).body_prior_information_at(np.zeros(6)) is None
 
 
 def test_rotation_the_gyro_contradicts_is_dropped(drive):

@@ -69,7 +69,7 @@ def test_frame_truth_is_the_derivative_of_the_radar_trajectory(drive1):
         car = drive1.car.twists([t_mid])[0]
         np.testing.assert_allclose(
             np.concatenate([truth.velocity_mps, truth.angular_velocity_radps]),
-            radar_twist_from_car(car[0], car[5], cfg.mounting),
+            radar_twist_from_car(car[0], car[5], cfg.mounting, vy_mps=car[1]),
             atol=1e-12,
         )
         assert (
@@ -78,6 +78,27 @@ def test_frame_truth_is_the_derivative_of_the_radar_trajectory(drive1):
         )
         # The radar moves mostly along its own y (the car's forward direction).
         assert truth.velocity_mps[1] > 4.0
+
+
+def test_the_simulated_car_slips_outwards_in_turns(scene1, drive1):
+    recorded = scene1.car_trajectory()
+    compliance = drive1.config.side_slip_rad_per_mps2
+    assert compliance > 0 and np.all(recorded.vy_mps == 0)  # odometry has no lateral velocity
+    car = drive1.car
+    np.testing.assert_allclose(car.vy_mps, -compliance * recorded.vx_mps**2 * recorded.yaw_rate_radps, atol=1e-15)
+    np.testing.assert_array_equal(car.yaw_rad, recorded.yaw_rad)
+    assert np.abs(car.vy_mps).max() > 0.05  # scene1's left turn: about 2.3 m/s^2
+    # The positions are the integral of the slipping twist: the poses' derivative is (vx, vy, wz).
+    k = int(np.argmax(np.abs(car.vy_mps)))
+    t = (car.times_s[k] + car.times_s[k + 1]) / 2
+    h = 1e-4
+    a, b = car.poses([t - h / 2, t + h / 2])
+    np.testing.assert_allclose(se3_log(np.linalg.inv(a) @ b) / h, car.twists([t])[0], atol=1e-6)
+    assert recorded.with_side_slip(0.0) is recorded
+    with pytest.raises(ConfigError, match="expected a finite compliance, got nan"):
+        recorded.with_side_slip(float("nan"))
+    with pytest.raises(ConfigError, match="DriveConfig.side_slip_rad_per_mps2 must be a finite number"):
+        DriveConfig(side_slip_rad_per_mps2=float("inf"))
 
 
 def test_frame_motion_starts_on_the_trajectory(drive1):

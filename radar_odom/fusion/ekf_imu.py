@@ -47,7 +47,9 @@ Jacobian on ``w_bar``, and the chi-square gate of :func:`~radar_odom.fusion.ekf.
 a measurement that passes is applied with its covariance inflated by the configured robust
 loss (:func:`robust_inflation`).
 With a :class:`~radar_odom.fusion.base.VehicleModel`, the pseudo-measurement
-``(R^T v)_{y,z} = 0`` (no side slip, no vertical body velocity) follows each radar update.
+``(R^T v)_y + D0 vx^2 wz = 0`` (side slip as the tyres' cornering compliance gives it, the
+statement loosened with the lateral acceleration, :func:`vehicle_statement`) and
+``(R^T v)_z = 0`` (no vertical body velocity) follows each radar update.
 
 Reset: after an update the error estimate is injected into the nominal state and the
 covariance transformed with ``G = diag(I, I, J_r(dtheta_hat), I, I)`` (:func:`imu_reset_jacobian`).
@@ -92,6 +94,7 @@ __all__ = [
     "radar_gyro_jacobian",
     "vehicle_measurement",
     "vehicle_measurement_jacobian",
+    "vehicle_statement",
     "pose_perturbation_jacobian",
     "imu_reset_jacobian",
     "robust_inflation",
@@ -426,6 +429,47 @@ def vehicle_measurement_jacobian(state: ImuState) -> NDArray[np.float64]:
     return out[1:]
 
 
+def vehicle_statement(
+    state: ImuState, vehicle: VehicleModel, gyro_mean_radps: ArrayLike | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The vehicle model's pseudo-measurement at a state: innovation, Jacobian and noise.
+
+    The statements are ``h(x) = ((R^T v)_y + c wz, (R^T v)_z) = 0`` with ``c = D0 vx^2``
+    (:meth:`~radar_odom.fusion.base.VehicleModel.lateral`, ``vx = (R^T v)_x``) and
+    ``wz = gyro_z - b_gz``, the gyroscope's yaw rate over the step less the state's bias.
+
+    Parameters
+    ----------
+    state : ImuState
+        Linearisation point.
+    vehicle : VehicleModel
+        The statements and their standard deviations.
+    gyro_mean_radps : (3,) array, optional
+        Mean gyroscope reading over the step [rad/s]; None: a straight road (``wz = 0``).
+
+    Returns
+    -------
+    innovation : (2,) array
+        ``-h(x)`` [m/s].
+    jacobian : (2, 15) array
+        ``dh/d(error state)``.
+    noise : (2, 2) array
+        Diagonal covariance [m^2/s^2]: the turn-loosened lateral and the vertical statement.
+    """
+    v_body = state.rotation.T @ state.velocity_mps
+    wz = 0.0 if gyro_mean_radps is None else float(np.asarray(gyro_mean_radps, dtype=np.float64)[2] - state.biases[5])
+    c, lateral_std = vehicle.lateral(v_body[0], wz)
+    full = np.zeros((3, STATE_DIM))
+    full[:, V_] = state.rotation.T
+    full[:, TH] = hat(v_body)
+    h = full[1:].copy()
+    # d(c wz): c = D0 vx^2 moves with vx (row x of R^T v), wz with the gyroscope bias.
+    h[0] += 2 * vehicle.slip_compliance_rad_per_mps2 * v_body[0] * wz * full[0]
+    h[0, BG.start + 2] -= c
+    innovation = -np.array([v_body[1] + c * wz, v_body[2]])
+    return innovation, h, np.diag([lateral_std**2, vehicle.vertical_std_mps**2])
+
+
 def pose_perturbation_jacobian(state: ImuState) -> NDArray[np.float64]:
     """(6, 15) map from the error state to the pose's right perturbation (translation, rotation).
 
@@ -640,22 +684,7 @@ class RadarInertialEkf:
             Mean gyroscope reading over the step [rad/s]; the yaw rate ``wz`` is its z
             component less the estimated bias. None: a straight road (``wz = 0``).
         """
-        st = self.state
-        h = vehicle_measurement_jacobian(st)
-        v_body = st.rotation.T @ st.velocity_mps
-        wz = 0.0 if gyro_mean_radps is None else float(np.asarray(gyro_mean_radps)[2] - st.biases[5])
-        c, lateral_std = vehicle.lateral(v_body[0], wz)
-        y = -vehicle_measurement(st)
-        if c != 0.0:
-            # d(c wz)/dx: c = D0 vx^2 moves with vx (row x of R^T v), wz with the gyro bias.
-            full = np.zeros((3, STATE_DIM))
-            full[:, V_] = st.rotation.T
-            full[:, TH] = hat(v_body)
-            h = h.copy()
-            h[0] += 2 * vehicle.slip_compliance_rad_per_mps2 * v_body[0] * wz * full[0]
-            h[0, BG.start + 2] -= c
-            y[0] -= c * wz
-        r = np.diag([lateral_std**2, vehicle.vertical_std_mps**2])
+        y, h, r = vehicle_statement(self.state, vehicle, gyro_mean_radps)
         self._correct(y, h, r)
 
 

@@ -24,8 +24,10 @@ Per boundary ``k``: pose ``X_k``, world velocity ``V_k``, bias ``B_k``.
   ``step.radar_covariance``; the components an estimator does not observe (variance
   >= 1e4) are marginalised out (dropped).
 * With ``FusionConfig.vehicle`` a vehicle factor per boundary (:func:`error_vehicle_velocity`):
-  body lateral and vertical velocity zero within the model's standard deviations. It is
-  counted here once; ``step.twist`` (which has it fused in already) is not used.
+  the body's lateral velocity as the rear tyres' side slip gives it (``vy + D0 vx^2 wz``, wz
+  from the gyroscope over the step, the statement loosened with the lateral acceleration)
+  and its vertical velocity zero, within the model's standard deviations. It is counted here
+  once; ``step.twist`` (which has it fused in already) is not used.
 
 A bridged interval is carried by the IMU factor (and the vehicle factor) alone.
 

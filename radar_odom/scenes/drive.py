@@ -811,12 +811,12 @@ class Drive:
 
 
 def radar_twist_from_car(
-    vx_mps: float, yaw_rate_radps: float, mounting: VirtualMounting | None = None
+    vx_mps: float, yaw_rate_radps: float, mounting: VirtualMounting | None = None, vy_mps: float = 0.0
 ) -> NDArray[np.float64]:
-    """(6,) body twist of the virtual radar for a car moving with (vx, yaw rate).
+    """(6,) body twist of the virtual radar for a car moving with (vx, vy, yaw rate).
 
     ``v_radar = R_m^T (v_car + omega_car x p_m)``, ``omega_radar = R_m^T omega_car`` with
-    ``v_car = (vx, 0, 0)`` and ``omega_car = (0, 0, yaw_rate)``.
+    ``v_car = (vx, vy, 0)`` and ``omega_car = (0, 0, yaw_rate)``.
 
     Parameters
     ----------
@@ -826,6 +826,8 @@ def radar_twist_from_car(
         The car's yaw rate, counter-clockwise [rad/s].
     mounting : VirtualMounting, optional
         Where the radar sits; default :class:`VirtualMounting()` (right side, looking right).
+    vy_mps : float
+        The car's lateral velocity at the rear axle (side slip) [m/s].
 
     Returns
     -------
@@ -833,6 +835,6 @@ def radar_twist_from_car(
         (vx, vy, vz [m/s], w_x, w_y, w_z [rad/s]) of the radar in its own axes.
     """
     mounting = mounting or VirtualMounting()
-    return mounted_twists(np.array([[vx_mps, 0, 0, 0, 0, yaw_rate_radps]], dtype=np.float64), mounting.pose)[
+    return mounted_twists(np.array([[vx_mps, vy_mps, 0, 0, 0, yaw_rate_radps]], dtype=np.float64), mounting.pose)[
         0
     ]
