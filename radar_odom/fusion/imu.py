@@ -88,14 +88,16 @@ _VELOCITY_PRIOR_STD_MPS = 30.0
 so that the first radar estimate is counted by its own factor only."""
 _RADAR_VARIANCE_FLOOR = 1e-12
 """Variance added to every observed radar twist component [SI^2] (noiseless inputs stay invertible)."""
-_ISAM2_RELINEARIZE_THRESHOLD = 1e-5
-"""iSAM2 relinearises a variable whose update exceeds this (any component, SI units), as
-``gtsam-isam2`` does. 0.1 was enough on the smooth seeded drive but not on a recorded one at
-20 m/s, where a heading corrected by a few mrad long after it was linearised turns the
-velocity's world direction (online ATE 1.75 times dead reckoning's on sequence_105 with
-yuan's estimates; 0.36 at 1e-5). In between (1e-3) which variables get relinearised flips
-with the last digit of the inputs: a relative 1e-7 change of the estimates moved the online
-ATE by 12 %; at 1e-5 by 0.01 %, for about twice the time per step of 0.1."""
+_ISAM2_RELINEARIZE_THRESHOLD = 0.0
+"""iSAM2 relinearises a variable whose update exceeds this (any component, SI units): 0, every
+variable at every update, i.e. one Gauss-Newton step on the whole graph per radar step.
+With a threshold, which variables get relinearised flips with the last digits of the inputs
+and the online poses with it: a relative 1e-7 change of the estimates moved the online ATE
+by 12 % at 1e-3 and 2.4 % at 1e-5 on the stored runs, 0.03 % at 0; and 0.1 (once enough on
+the smooth seeded drive) left a recorded drive at 20 m/s linearised at headings corrected
+by milliradians since (online ATE 1.75 times dead reckoning's on sequence_105 with yuan's
+estimates; 0.25 at 0). The time per step on these 300-400-step drives was the same as at
+1e-5."""
 _ISAM2_RELINEARIZE_SKIP = 1
 """iSAM2 checks for relinearisation every this many updates."""
 _LM_MAX_ITERATIONS = 100
