@@ -33,6 +33,12 @@ def _evaluate_tables(folder: Path) -> str | None:
         f"wall time {settings['wall_s']:.0f} s on {settings['machine']['cpus']} cores "
         f"(Python {settings['machine']['python']})."
     )
+    if settings.get("simulate_s", 0.0) > settings["wall_s"]:
+        # Simulation time above the wall time: the chunks' estimates came from --cache.
+        head += (
+            f" The frames' estimates came from the chunk cache (`--cache`); simulating them took "
+            f"{settings['simulate_s']:.0f} s of worker time when they were made."
+        )
     return (
         f"{head}\n\n{format_tables(rows)}\n<details><summary>Every method and fusion back end "
         f"(results.json)</summary>\n\n{format_rows(rows)}\n</details>"
