@@ -192,7 +192,7 @@ def test_vehicle_statement_jacobian_matches_numeric(compliance):
     np.testing.assert_allclose(h, num, atol=1e-6)
     v_body = state.rotation.T @ state.velocity_mps
     wz = gyro[2] - state.gyro_bias_radps[2]
-    np.testing.assert_allclose(-innovation, [v_body[1] + compliance * v_body[0] ** 2 * wz, v_body[2]], atol=1e-12)
+    np.testing.assert_allclose(-innovation, [v_body[1] + compliance * v_body[0] * abs(v_body[0]) * wz, v_body[2]], atol=1e-12)
     assert noise[0, 0] == pytest.approx(vehicle.lateral(v_body[0], wz)[1] ** 2)
 
 

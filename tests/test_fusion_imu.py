@@ -344,7 +344,7 @@ def test_vehicle_velocity_factor_jacobians(slip):
     value, jac = _eval(err, keys, _values(poses, vels), True)
     v_body = poses[0].rotation().matrix().T @ vels[0]
     d0, wz = slip
-    np.testing.assert_allclose(value, [v_body[1] + d0 * v_body[0] ** 2 * wz, v_body[2]], atol=1e-12)
+    np.testing.assert_allclose(value, [v_body[1] + d0 * v_body[0] * abs(v_body[0]) * wz, v_body[2]], atol=1e-12)
     for which in range(2):
         np.testing.assert_allclose(jac[which], _numeric(err, keys, poses, vels, which), atol=1e-6)
 
@@ -353,10 +353,13 @@ def test_vehicle_model_statement_loosens_in_a_turn():
     vehicle = VehicleModel()
     c, std = vehicle.lateral(10.0, 0.0)
     assert c == pytest.approx(vehicle.slip_compliance_rad_per_mps2 * 100.0)
-    assert std == pytest.approx(vehicle.lateral_std_mps)  # straight road
+    straight = np.hypot(vehicle.lateral_std_mps, vehicle.straight_slip_angle_std_rad * 10.0)
+    assert std == pytest.approx(straight)  # straight road: the slip angle of straight driving
+    assert vehicle.lateral(0.0, 0.3)[1] == pytest.approx(vehicle.lateral_std_mps)  # standing still
     _, turning = vehicle.lateral(10.0, 0.3)  # 3 m/s^2 of lateral acceleration
-    assert turning == pytest.approx(np.hypot(vehicle.lateral_std_mps, vehicle.slip_compliance_std_rad_per_mps2 * 30.0))
-    assert vehicle.lateral(-10.0, -0.3) == pytest.approx(vehicle.lateral(10.0, 0.3))
+    assert turning == pytest.approx(np.hypot(straight, vehicle.slip_compliance_std_rad_per_mps2 * 30.0))
+    # Reversing, the slip keeps its side of the turn: the coefficient changes sign, the std not.
+    assert vehicle.lateral(-10.0, 0.3) == pytest.approx((-c, turning))
     # Passenger cars' 1.5-4.5 deg/g is D0 -+ sD.
     g = 9.80665
     lo = vehicle.slip_compliance_rad_per_mps2 - vehicle.slip_compliance_std_rad_per_mps2
@@ -370,8 +373,12 @@ def test_vehicle_model_statement_loosens_in_a_turn():
 
 def test_body_prior_couples_the_lateral_velocity_with_the_yaw_rate():
     no_slip = FusionConfig(vehicle=VehicleModel(slip_compliance_rad_per_mps2=0.0))
+    standing = no_slip.body_prior_information_at(np.zeros(6))
+    np.testing.assert_allclose(standing, np.diag(no_slip.body_prior_information), rtol=1e-12)
     straight = no_slip.body_prior_information_at([10.0, 0, 0, 0, 0, 0])
-    np.testing.assert_allclose(straight, np.diag(no_slip.body_prior_information), rtol=1e-12)
+    expected = np.diag(no_slip.body_prior_information)
+    expected[1, 1] = 1 / no_slip.vehicle.lateral(10.0, 0.0)[1] ** 2
+    np.testing.assert_allclose(straight, expected, rtol=1e-12)
     config = FusionConfig(vehicle=VehicleModel())
     turn = config.body_prior_information_at([10.0, 0, 0, 0, 0, 0.3])
     c, std = config.vehicle.lateral(10.0, 0.3)

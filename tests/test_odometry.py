@@ -6,6 +6,7 @@ import pytest
 from radar_odom.egomotion.base import UNOBSERVED_VARIANCE, EgoMotion
 from radar_odom.errors import ConfigError, DataFormatError
 from radar_odom.fusion import FusionConfig, VehicleModel, fuse, fuse_modes
+from radar_odom.fusion.base import adjoint
 from radar_odom.fusion.synthetic import DEFAULT_RADAR_STD, SCENARIO_EXTRINSICS, seeded_drive, simulate_estimates
 from radar_odom.fusion.trajectory import pose_errors
 from radar_odom.odometry import RadarOdometry
@@ -197,6 +198,31 @@ def test_vehicle_model_gives_the_yaw_rate_of_a_doppler_only_radar_through_its_le
     # yaw rate, is several times further off.
     assert err_car[-1] < 4 * np.sqrt(np.trace(with_car.covariances[-1][:3, :3]))
     assert err_car[-1] < 0.25 * err_free[-1]
+
+
+@pytest.mark.parametrize("vx", [-5.0, 10.0, 18.0, 20.0, 22.0, 26.0])
+def test_a_doppler_only_yaw_rate_is_honest_where_the_slip_hides_it(vx):
+    """Near D0 vx^2 = L (2 m ahead of the axle: about 19 m/s) the radar's lateral velocity
+    vy + L wz and the slip statement vy + D0 vx^2 wz are nearly parallel and the yaw rate is
+    barely observed; the car slips with 0.0045 rad per m/s^2 (the model says 0.0053 +- 0.0027).
+    Noiseless radar velocities, so the error is the model's alone: within 1.5 of its claimed
+    standard deviations at every speed, also reversing (a first fusion without the D0 coupling
+    claimed 0.06 +- 0.06 rad/s at 22 m/s for a true 0.2)."""
+    from radar_odom.fusion.base import StepBuilder
+    from radar_odom.motion import so3_exp
+
+    mounting = np.eye(4)
+    mounting[:3, :3] = so3_exp([0.0, 0.0, -np.pi / 2])
+    mounting[:3, 3] = (2.0, -0.9, 0.5)
+    builder = StepBuilder(mounting, FusionConfig(vehicle=VehicleModel()))
+    for wz in (-0.2, 0.05, 0.2):
+        body = np.array([vx, -0.0045 * vx * abs(vx) * wz, 0.0, 0.0, 0.0, wz])
+        radar = np.linalg.inv(adjoint(mounting)) @ body
+        estimate = EgoMotion(0.0, radar[:3], np.zeros(3), np.diag([1e-6] * 3 + [UNOBSERVED_VARIANCE] * 3), 30, True)
+        step = builder.push(estimate, -0.01, 0.01)
+        z = (step.twist[5] - wz) / np.sqrt(step.covariance[5, 5])
+        assert abs(z) < 1.5, (vx, wz, step.twist[5], np.sqrt(step.covariance[5, 5]))
+        assert np.sign(step.twist[5]) == np.sign(wz) or np.sqrt(step.covariance[5, 5]) > abs(wz)
 
 
 @pytest.mark.parametrize("backend", ["dead-reckoning", "ekf", "gtsam-batch", "gtsam-isam2"])

@@ -156,8 +156,8 @@ class VehicleModel:
         vy + D0 vx^2 wz = 0  with standard deviation  sqrt(s0^2 + (sD vx^2 wz)^2),
 
     ``D0`` the stated compliance (default the middle of passenger cars' range), ``sD``
-    its uncertainty and ``s0`` the slip of straight driving (crosswind, road camber): tight on
-    a straight road, loose in a turn, where the yaw rate must come from elsewhere (a
+    its uncertainty and ``s0`` the slip of straight driving (thrust angle, road camber,
+    crosswind; it grows with the speed): tight on a straight road, loose in a turn, where the yaw rate must come from elsewhere (a
     gyroscope, the estimator's own rotation). With the vertical, roll and pitch statements
     these enter as a prior fused once with each radar estimate (in information form, see
     :class:`StepBuilder`). Through the radar's lever arm this gives the yaw rate from the
@@ -172,9 +172,14 @@ class VehicleModel:
         ``slip_compliance_rad_per_mps2`` is not a finite number.
     """
 
-    lateral_std_mps: float = 0.02
-    """Body lateral velocity at the rear axle on a straight road [m/s] (crosswind and road
-    camber: a side force of 1-2 % of the weight, about 0.1 deg of slip at 10 m/s)."""
+    lateral_std_mps: float = 0.01
+    """Body lateral velocity at the rear axle on a straight road at walking pace [m/s]; with
+    speed it grows as ``straight_slip_angle_std_rad`` says."""
+    straight_slip_angle_std_rad: float = 0.002
+    """Slip angle of straight driving [rad] (0.11 deg: the rear axle's thrust angle within
+    alignment tolerances, road camber and crosswind, a side force of 1-2 % of the weight):
+    on a straight road the lateral statement's std is ``hypot(lateral_std_mps, this |vx|)``,
+    0.022 m/s at 10 m/s, 0.041 m/s at 20 m/s."""
     vertical_std_mps: float = 0.05
     """Body vertical velocity [m/s] (suspension travel)."""
     roll_rate_std_radps: float = 0.05
@@ -191,7 +196,7 @@ class VehicleModel:
 
     def __post_init__(self) -> None:
         for name in ("lateral_std_mps", "vertical_std_mps", "roll_rate_std_radps", "pitch_rate_std_radps",
-                     "slip_compliance_std_rad_per_mps2"):
+                     "slip_compliance_std_rad_per_mps2", "straight_slip_angle_std_rad"):
             _require_positive("VehicleModel", name, getattr(self, name))
         d0 = self.slip_compliance_rad_per_mps2
         if isinstance(d0, bool) or not isinstance(d0, (int, float)) or not math.isfinite(d0):
@@ -199,8 +204,9 @@ class VehicleModel:
 
     @property
     def twist_std(self) -> NDArray[np.float64]:
-        """(6,) prior standard deviations on (vx, vy, vz, wx, wy, wz) on a straight road; inf
-        where there is none (the lateral one in a turn: :meth:`lateral`)."""
+        """(6,) prior standard deviations on (vx, vy, vz, wx, wy, wz) standing still on a
+        straight road; inf where there is none (the lateral one at speed and in a turn:
+        :meth:`lateral`)."""
         return np.array(
             [math.inf, self.lateral_std_mps, self.vertical_std_mps, self.roll_rate_std_radps,
              self.pitch_rate_std_radps, math.inf]
@@ -219,13 +225,16 @@ class VehicleModel:
         Returns
         -------
         c : float
-            ``D0 vx^2`` [m]: the coefficient of ``wz``.
+            ``D0 vx |vx|`` [m]: the coefficient of ``wz`` (``vx^2`` going forwards).
         std : float
-            ``sqrt(s0^2 + (sD vx^2 wz)^2)`` [m/s].
+            ``sqrt(s0^2 + (sD vx^2 wz)^2)`` with ``s0 = hypot(lateral_std_mps,
+            straight_slip_angle_std_rad vx)`` [m/s].
         """
-        v2 = float(vx_mps) ** 2
+        vx = float(vx_mps)
+        v2 = vx * abs(vx)  # vx |vx|: reversing, the slip keeps its side
         c = self.slip_compliance_rad_per_mps2 * v2
-        return c, math.hypot(self.lateral_std_mps, self.slip_compliance_std_rad_per_mps2 * v2 * float(yaw_rate_radps))
+        straight = math.hypot(self.lateral_std_mps, self.straight_slip_angle_std_rad * vx)
+        return c, math.hypot(straight, self.slip_compliance_std_rad_per_mps2 * v2 * float(yaw_rate_radps))
 
 
 def _require_positive(owner: str, name: str, value: object) -> None:
@@ -766,9 +775,11 @@ class StepBuilder:
         twist_r = estimate.twist
         if self._vehicle:
             # The vehicle's lateral statement depends on the speed and yaw rate it constrains:
-            # fuse at the straight-road statement, then again (from the estimate) at the
-            # speed and yaw rate that gave.
-            first, _ = apply_twist_prior(twist_r, cov_r, self._prior_radar)
+            # fuse with its straight-road form (the D0 vx^2 coupling at the estimate's speed,
+            # std s0), then again, from the estimate, at the speed and yaw rate that gave.
+            speed = (self._adjoint @ apply_twist_prior(twist_r, cov_r, self._prior_radar)[0])[0]
+            straight = self.config.body_prior_information_at([speed, 0.0, 0.0, 0.0, 0.0, 0.0])
+            first, _ = apply_twist_prior(twist_r, cov_r, self._adjoint.T @ straight @ self._adjoint)
             info_b = self.config.body_prior_information_at(self._adjoint @ first)
             twist_r, cov_r = apply_twist_prior(twist_r, cov_r, self._adjoint.T @ info_b @ self._adjoint)
         elif self._prior_radar is not None:

@@ -47,7 +47,7 @@ Jacobian on ``w_bar``, and the chi-square gate of :func:`~radar_odom.fusion.ekf.
 a measurement that passes is applied with its covariance inflated by the configured robust
 loss (:func:`robust_inflation`).
 With a :class:`~radar_odom.fusion.base.VehicleModel`, the pseudo-measurement
-``(R^T v)_y + D0 vx^2 wz = 0`` (side slip as the tyres' cornering compliance gives it, the
+``(R^T v)_y + D0 vx |vx| wz = 0`` (side slip as the tyres' cornering compliance gives it, the
 statement loosened with the lateral acceleration, :func:`vehicle_statement`) and
 ``(R^T v)_z = 0`` (no vertical body velocity) follows each radar update.
 
@@ -430,7 +430,7 @@ def vehicle_measurement_jacobian(state: ImuState) -> NDArray[np.float64]:
 
 
 def vehicle_statement(
-    state: ImuState, vehicle: VehicleModel, gyro_mean_radps: ArrayLike | None = None
+    state: ImuState, vehicle: VehicleModel, gyro_mean_radps: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The vehicle model's pseudo-measurement at a state: innovation, Jacobian and noise.
 
@@ -444,8 +444,9 @@ def vehicle_statement(
         Linearisation point.
     vehicle : VehicleModel
         The statements and their standard deviations.
-    gyro_mean_radps : (3,) array, optional
-        Mean gyroscope reading over the step [rad/s]; None: a straight road (``wz = 0``).
+    gyro_mean_radps : (3,) array
+        Mean gyroscope reading over the step [rad/s] (required: in a turn the statement
+        depends on it).
 
     Returns
     -------
@@ -457,14 +458,17 @@ def vehicle_statement(
         Diagonal covariance [m^2/s^2]: the turn-loosened lateral and the vertical statement.
     """
     v_body = state.rotation.T @ state.velocity_mps
-    wz = 0.0 if gyro_mean_radps is None else float(np.asarray(gyro_mean_radps, dtype=np.float64)[2] - state.biases[5])
+    gyro = np.asarray(gyro_mean_radps, dtype=np.float64)
+    if gyro.shape != (3,):
+        raise DataFormatError(f"vehicle_statement: expected a (3,) mean gyroscope reading [rad/s], got shape {gyro.shape}")
+    wz = float(gyro[2] - state.biases[5])
     c, lateral_std = vehicle.lateral(v_body[0], wz)
     full = np.zeros((3, STATE_DIM))
     full[:, V_] = state.rotation.T
     full[:, TH] = hat(v_body)
     h = full[1:].copy()
-    # d(c wz): c = D0 vx^2 moves with vx (row x of R^T v), wz with the gyroscope bias.
-    h[0] += 2 * vehicle.slip_compliance_rad_per_mps2 * v_body[0] * wz * full[0]
+    # d(c wz): c = D0 vx |vx| moves with vx (row x of R^T v), wz with the gyroscope bias.
+    h[0] += 2 * vehicle.slip_compliance_rad_per_mps2 * abs(v_body[0]) * wz * full[0]
     h[0, BG.start + 2] -= c
     innovation = -np.array([v_body[1] + c * wz, v_body[2]])
     return innovation, h, np.diag([lateral_std**2, vehicle.vertical_std_mps**2])
@@ -672,7 +676,7 @@ class RadarInertialEkf:
             self._correct(y, h, r * robust_inflation(gate.nis, robust, robust_k))
         return gate
 
-    def update_vehicle(self, vehicle: VehicleModel, gyro_mean_radps: ArrayLike | None = None) -> None:
+    def update_vehicle(self, vehicle: VehicleModel, gyro_mean_radps: ArrayLike) -> None:
         """Correct with the pseudo-measurements of a wheeled vehicle: ``(R^T v)_y + c wz = 0``
         (lateral, :meth:`VehicleModel.lateral`) and ``(R^T v)_z = 0`` (vertical).
 
@@ -680,9 +684,9 @@ class RadarInertialEkf:
         ----------
         vehicle : VehicleModel
             Gives the lateral statement and ``vertical_std_mps`` [m/s].
-        gyro_mean_radps : (3,) array, optional
+        gyro_mean_radps : (3,) array
             Mean gyroscope reading over the step [rad/s]; the yaw rate ``wz`` is its z
-            component less the estimated bias. None: a straight road (``wz = 0``).
+            component less the estimated bias.
         """
         y, h, r = vehicle_statement(self.state, vehicle, gyro_mean_radps)
         self._correct(y, h, r)

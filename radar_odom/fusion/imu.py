@@ -757,7 +757,7 @@ def _mean_yaw_rate(imu: ImuMeasurements, t0: float, t1: float) -> float:
 def error_vehicle_velocity(
     this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None, slip: tuple[float, float] = (0.0, 0.0)
 ) -> NDArray[np.float64]:
-    """Vehicle factor on ``(X, V)``: ``((R^T V)_y + D0 vx^2 wz, (R^T V)_z)`` (2,).
+    """Vehicle factor on ``(X, V)``: ``((R^T V)_y + D0 vx |vx| wz, (R^T V)_z)`` (2,).
 
     Parameters
     ----------
@@ -767,7 +767,7 @@ def error_vehicle_velocity(
         Current estimates of the variables.
     jacobians : list or None
         Filled when not None: for the pose rows 1-2 of ``[[R^T V]_x, 0]`` (2, 6), for the
-        velocity rows 1-2 of ``R^T`` (2, 3), the lateral row plus ``2 D0 vx wz`` times row 0.
+        velocity rows 1-2 of ``R^T`` (2, 3), the lateral row plus ``2 D0 |vx| wz`` times row 0.
     slip : (float, float)
         ``(D0, wz)``: the stated rear-axle compliance [rad per m/s^2] and the yaw rate the
         gyroscope gave over the step [rad/s] (:meth:`~radar_odom.fusion.base.VehicleModel.lateral`).
@@ -786,12 +786,12 @@ def error_vehicle_velocity(
         h_pose = np.zeros((3, 6))
         h_pose[:, :3] = hat(v_body)
         h_vel = rt.copy()
-        k = 2 * d0 * v_body[0] * wz
+        k = 2 * d0 * abs(v_body[0]) * wz
         h_pose[1] += k * h_pose[0]
         h_vel[1] += k * h_vel[0]
         jacobians[0] = h_pose[1:]
         jacobians[1] = h_vel[1:]
-    return np.array([v_body[1] + d0 * v_body[0] ** 2 * wz, v_body[2]])
+    return np.array([v_body[1] + d0 * v_body[0] * abs(v_body[0]) * wz, v_body[2]])
 
 
 def vehicle_velocity_factor(
@@ -905,7 +905,8 @@ class GraphImu:
             )
         )
         if self.config.vehicle is not None:
-            graph.add(vehicle_velocity_factor(X(0), V(0), self.config))
+            wz = _mean_yaw_rate(self.imu, step.t_start_s, step.t_end_s)
+            graph.add(vehicle_velocity_factor(X(0), V(0), self.config, float(step.twist[0]), wz))
         values.insert(X(0), gtsam.Pose3(self._pose0))
         values.insert(V(0), v0)
         values.insert(Bk(0), gtsam.imuBias.ConstantBias())

@@ -217,7 +217,8 @@ class DriveConfig:
     (:meth:`~radar_odom.scenes.radarscenes.CarTrajectory.with_side_slip`); 0.0045 (2.5 deg/g)
     is what ``python evaluation/side_slip_fit.py`` fits on a recorded RadarScenes drive, in
     the 1.5-4.5 deg/g of passenger cars. Odometry records only speed and yaw rate, so without
-    it the simulated car would follow the no-slip model exactly; 0 restores that."""
+    it the simulated car would follow the no-slip model exactly; 0 restores that. Applied in
+    ``"odometry"`` mode only: the recorded poses of ``"poses"`` mode have the real slip."""
     azimuth_fov_deg: float = 60.0
     """Half-width of the field of view in azimuth [deg]."""
     elevation_fov_deg: float = 60.0
@@ -576,7 +577,8 @@ class Drive:
         # The detections were made from the recorded poses: they place the scatterers; the
         # virtual car then drives with its tyres' side slip.
         scat = build_scatterers(sequence, recorded, config.scatterers)
-        car = recorded.with_side_slip(config.side_slip_rad_per_mps2)
+        # Recorded poses ("poses" mode) have the real slip in them already.
+        car = recorded.with_side_slip(config.side_slip_rad_per_mps2) if config.trajectory == "odometry" else recorded
         radar_traj = car.to_piecewise_twist(config.mounting.pose)
         start = sequence.start_s if config.start_s is None else max(float(config.start_s), sequence.start_s)
         stop = sequence.stop_s if config.stop_s is None else min(float(config.stop_s), sequence.stop_s)

@@ -506,7 +506,8 @@ class CarTrajectory:
         A tyre carries a side force only at a slip angle; at the rear axle that angle grows
         with the lateral acceleration ``a_y = vx wz``: ``beta = D a_y`` (``D`` the rear axle's
         cornering compliance), so each segment's lateral velocity becomes
-        ``vy - D vx^2 wz``. Forward speed, yaw rate and headings are kept; the positions are
+        ``vy - D vx |vx| wz``. Meant for ``"odometry"`` mode, whose lateral velocity is zero;
+        recorded poses (``"poses"`` mode) have the real slip in them already. Forward speed, yaw rate and headings are kept; the positions are
         integrated again from the first knot.
 
         Parameters
@@ -529,7 +530,7 @@ class CarTrajectory:
         if d == 0:
             return self
         vx, w = self.vx_mps, self.yaw_rate_radps
-        vy = self.vy_mps - d * vx * vx * w
+        vy = self.vy_mps - d * vx * np.abs(vx) * w  # reversing, the slip keeps its side
         dt = np.diff(self.times_s)
         zeros = np.zeros_like(dt)
         ex, ey, _ = _arc(zeros, zeros, self.yaw_rad[:-1], vx, vy, w, dt)
