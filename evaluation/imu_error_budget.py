@@ -1,6 +1,6 @@
 """What each calibration error of the simulated IMU costs the IMU back ends, on a stored run.
 
-    python evaluation/imu_error_budget.py [RUN_DIR] [--rows scene:method ...]
+    python evaluation/imu_error_budget.py [RUN_DIR] [--rows scene:method ...] [--workers W]
 
 For each row (default: every scene and method of the run with at least 90 % valid frames)
 the run's own estimates (``estimates/<scene>__<method>.json``) are fused again with the main
@@ -49,10 +49,34 @@ def error_cases() -> list[tuple[str, ImuErrors]]:
     ]
 
 
+def budget_lines(job: tuple[Path, str, str, str, int]) -> list[str]:
+    """The table lines of one scene and method: every error case, every back end with an IMU."""
+    run, source, scene, method, seed = job
+    config = EvaluationConfig()
+    cfg = config.fusion_config
+    estimates, drive, bounds, truth = stored_method(run, source, scene, method, config)
+    steps = make_steps(estimates, drive.config.mounting.pose, cfg)
+    dr_ate = evo_ape(run_backend(steps, "dead-reckoning", initial_pose=truth.poses[0], config=cfg)["online"], truth, align=True)
+    lines = []
+    for label, errors in error_cases():
+        imu = _imu(drive, bounds[0], bounds[-1], config.imu_rate_hz, seed, scene, errors=errors)
+        # The back ends are told the main job's error magnitudes whatever the IMU has.
+        imu = replace(imu, noise=ImuErrors().stated(imu.noise))
+        cells = []
+        for backend in BACKENDS:
+            for mode, traj in run_backend(steps, backend, initial_pose=truth.poses[0], imu=imu, config=cfg).items():
+                cells.append(f"{evo_ape(traj, truth, align=True) / dr_ate:.3f}")
+        lines.append(f"| {scene} | {method} | {label} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def main() -> None:
+    from radar_odom.executor import make_executor
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run", nargs="?", type=Path, default=STORED)
     p.add_argument("--rows", nargs="*", default=None, help="scene:method pairs (default: every checked row)")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
     p.add_argument("--out", type=Path, default=OUT)
     args = p.parse_args()
     run = args.run.resolve()
@@ -60,11 +84,7 @@ def main() -> None:
     settings = json.loads((run / "settings.json").read_text())
     sources = {s["label"]: scene_source(s["scene"]) for s in settings["scenes"]}
     seed = settings["command_equivalent"]["seed"]
-    config = EvaluationConfig()
-    cfg = config.fusion_config
     wanted = None if args.rows is None else {tuple(r.split(":", 1)) for r in args.rows}
-    dr_rows = [r for r in rows if r["fusion"] == "dead-reckoning"]
-    cases = error_cases()
     name = run.relative_to(HERE.parent) if run.is_relative_to(HERE.parent) else run
     cols = [f"{b} {m}" for b in BACKENDS for m in (("online",) if b == "ekf-imu" else ("online", "smoothed"))]
     lines = [
@@ -77,29 +97,21 @@ def main() -> None:
         "| scene | method | IMU errors | " + " | ".join(cols) + " |",
         "|" + "---|" * (3 + len(cols)),
     ]
-    for dr in dr_rows:
-        scene, method = dr["scene"], dr["method"]
-        if wanted is not None and (scene, method) not in wanted:
-            continue
-        if dr["valid_frames"] < 0.9 * dr["frames"] or dr["ate_m"] is None:
-            continue
-        estimates, drive, bounds, truth = stored_method(run, sources[scene], scene, method, config)
-        steps = make_steps(estimates, drive.config.mounting.pose, cfg)
-        dr_ate = evo_ape(run_backend(steps, "dead-reckoning", initial_pose=truth.poses[0], config=cfg)["online"], truth, align=True)
-        for label, errors in cases:
-            imu = _imu(drive, bounds[0], bounds[-1], config.imu_rate_hz, seed, scene, errors=errors)
-            # The back ends are told the main job's error magnitudes whatever the IMU has.
-            imu = replace(imu, noise=ImuErrors().stated(imu.noise))
-            cells = []
-            for backend in BACKENDS:
-                for mode, traj in run_backend(steps, backend, initial_pose=truth.poses[0], imu=imu, config=cfg).items():
-                    cells.append(f"{evo_ape(traj, truth, align=True) / dr_ate:.3f}")
-            lines.append(f"| {scene} | {method} | {label} | " + " | ".join(cells) + " |")
-            print(lines[-1], flush=True)
+    jobs = [
+        (run, sources[r["scene"]], r["scene"], r["method"], seed)
+        for r in rows
+        if r["fusion"] == "dead-reckoning"
+        and (wanted is None or (r["scene"], r["method"]) in wanted)
+        and r["valid_frames"] >= 0.9 * r["frames"] and r["ate_m"] is not None
+    ]
+    with make_executor(args.workers, None) as executor:
+        for block in executor.map(budget_lines, jobs, progress=True, desc="scene and method"):
+            lines += block
     text = "\n".join(lines) + "\n"
     args.out.mkdir(parents=True, exist_ok=True)
     out = args.out / ("imu_error_budget.md" if run == STORED.resolve() else f"imu_error_budget_{run.name}.md")
     out.write_text(text)
+    print(text)
     print(f"wrote {out}")
 
 
