@@ -398,6 +398,16 @@ def _arc(
     return x + c * dx - s * dy, y + s * dx + c * dy, yaw + w * dt
 
 
+def _knot_positions(
+    x0: float, y0: float, yaw: NDArray[np.float64], vx: NDArray[np.float64], vy: NDArray[np.float64],
+    w: NDArray[np.float64], dt: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Knot positions from the first one by summing each constant-twist arc's world chord."""
+    zeros = np.zeros_like(dt)
+    ex, ey, _ = _arc(zeros, zeros, yaw[:-1], vx, vy, w, dt)
+    return x0 + np.concatenate([[0.0], np.cumsum(ex)]), y0 + np.concatenate([[0.0], np.cumsum(ey)])
+
+
 @dataclass(frozen=True, eq=False)
 class CarTrajectory:
     """The car's ground truth at any time: constant planar body twist between odometry samples.
@@ -483,10 +493,7 @@ class CarTrajectory:
             # Knots by composing the segment arcs: heading by cumulative sum, positions by
             # summing each arc's world-frame chord.
             yaw = odometry.yaw_rad[0] + np.concatenate([[0.0], np.cumsum(w * dt)])
-            zeros = np.zeros_like(dt)
-            ex, ey, _ = _arc(zeros, zeros, yaw[:-1], vx, vy, w, dt)
-            x = odometry.x_m[0] + np.concatenate([[0.0], np.cumsum(ex)])
-            y = odometry.y_m[0] + np.concatenate([[0.0], np.cumsum(ey)])
+            x, y = _knot_positions(odometry.x_m[0], odometry.y_m[0], yaw, vx, vy, w, dt)
         elif mode == "poses":
             x, y, yaw = odometry.x_m, odometry.y_m, odometry.yaw_rad
             w = np.diff(yaw) / dt
@@ -532,10 +539,7 @@ class CarTrajectory:
         vx, w = self.vx_mps, self.yaw_rate_radps
         vy = self.vy_mps - d * vx * np.abs(vx) * w  # reversing, the slip keeps its side
         dt = np.diff(self.times_s)
-        zeros = np.zeros_like(dt)
-        ex, ey, _ = _arc(zeros, zeros, self.yaw_rad[:-1], vx, vy, w, dt)
-        x = self.x_m[0] + np.concatenate([[0.0], np.cumsum(ex)])
-        y = self.y_m[0] + np.concatenate([[0.0], np.cumsum(ey)])
+        x, y = _knot_positions(self.x_m[0], self.y_m[0], self.yaw_rad, vx, vy, w, dt)
         return CarTrajectory(self.times_s, x, y, self.yaw_rad, vx, vy, w, self.mode)
 
     def segment_index(self, times_s: ArrayLike) -> NDArray[np.intp]:
