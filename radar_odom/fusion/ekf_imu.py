@@ -423,10 +423,15 @@ def vehicle_measurement_jacobian(state: ImuState) -> NDArray[np.float64]:
     -------
     (2, 15) array
     """
+    return _body_velocity_jacobian(state)[1:]
+
+
+def _body_velocity_jacobian(state: ImuState) -> NDArray[np.float64]:
+    """(3, 15) Jacobian of the body-frame velocity ``R^T v``: ``(R^T, [R^T v]_x)`` on ``(dv, dtheta)``."""
     out = np.zeros((3, STATE_DIM))
     out[:, V_] = state.rotation.T
     out[:, TH] = hat(state.rotation.T @ state.velocity_mps)
-    return out[1:]
+    return out
 
 
 def vehicle_statement(
@@ -463,9 +468,7 @@ def vehicle_statement(
         raise DataFormatError(f"vehicle_statement: expected a (3,) mean gyroscope reading [rad/s], got shape {gyro.shape}")
     wz = float(gyro[2] - state.biases[5])
     c, lateral_std = vehicle.lateral(v_body[0], wz)
-    full = np.zeros((3, STATE_DIM))
-    full[:, V_] = state.rotation.T
-    full[:, TH] = hat(v_body)
+    full = _body_velocity_jacobian(state)
     h = full[1:].copy()
     # d(c wz): c = D0 vx |vx| moves with vx (row x of R^T v), wz with the gyroscope bias.
     h[0] += 2 * vehicle.slip_compliance_rad_per_mps2 * abs(v_body[0]) * wz * full[0]
