@@ -49,8 +49,9 @@ def machine() -> str:
 
 def write_result(name: str, text: str) -> Path:
     """Write ``text`` to ``evaluation/results/NAME`` and print it; returns the path."""
+    from radar_odom.atomic import write_text_atomic
+
     RESULTS.mkdir(exist_ok=True)
-    path = RESULTS / name
-    path.write_text(text)
+    path = write_text_atomic(RESULTS / name, text)
     print(text)
     return path

@@ -1,6 +1,7 @@
 """Memory and time of online odometry over a long drive: 10 000 frames through RadarOdometry.
 
     python evaluation/bench_online.py [--frames 10000] [--backend gtsam-isam2] [--lag 2.0]
+    python evaluation/bench_online.py --backend gtsam-imu   (a seeded 200 Hz IMU with the main job's errors)
 
 Synthesises noisy radar twist estimates along a 10 000-update smooth car drive (54 Hz, about
 3 minutes; every 50th estimate invalid), feeds them one at a time to
@@ -8,7 +9,7 @@ Synthesises noisy radar twist estimates along a 10 000-update smooth car drive (
 reports the resident memory after the first 1 000 frames and at the end (its growth is the
 figure of merit: bounded by the lag window, it should stay flat), the median and 99th
 percentile time per frame, and the final position error. Writes
-``evaluation/results/bench_online.md``.
+``evaluation/results/bench_online.md`` (``bench_online_<backend>.md`` for another back end).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from _bench import machine, run_child, write_result  # noqa: E402
 RATE_HZ = 54.0
 SEED = 0
 CHECKPOINT = 1000
+IMU_RATE_HZ = 200.0
 
 
 def rss_mib() -> float:
@@ -38,6 +40,8 @@ def rss_mib() -> float:
 
 
 def child(frames: int, backend: str, lag_s: float) -> dict:
+    from radar_odom.fusion.api import backend_class
+    from radar_odom.fusion.imu import ImuErrors, simulate_imu
     from radar_odom.fusion.synthetic import DEFAULT_RADAR_STD, simulate_estimates, smooth_drive
     from radar_odom.fusion.trajectory import pose_errors
     from radar_odom.motion import se3_exp
@@ -50,8 +54,11 @@ def child(frames: int, backend: str, lag_s: float) -> dict:
         invalid=range(25, frames, 50),
     )
     truth_end = truth.poses(np.array([times[-1] + 0.5 / RATE_HZ]))[0]
+    imu = None
+    if backend_class(backend).needs_imu:  # the main job's IMU (every calibration error), seeded
+        imu = simulate_imu(truth, IMU_RATE_HZ, 0.0, times[-1] + 1.0 / RATE_HZ, np.random.default_rng(SEED + 1), errors=ImuErrors())
     del truth
-    odo = RadarOdometry(_Replay(), backend, extrinsics=extrinsics, lag_s=lag_s, keep_history=False)
+    odo = RadarOdometry(_Replay(), backend, extrinsics=extrinsics, imu=imu, lag_s=lag_s, keep_history=False)
     seconds = np.empty(frames)
     rss_at_checkpoint = None
     last = None
@@ -109,7 +116,7 @@ def main() -> None:
             "",
         ]
     )
-    write_result("bench_online.md", text)
+    write_result("bench_online.md" if args.backend == "gtsam-isam2" else f"bench_online_{args.backend}.md", text)
 
 
 if __name__ == "__main__":

@@ -52,7 +52,7 @@ SECTIONS = {
     "evaluate-default": lambda: _evaluate_tables(RESULTS / "evaluate" / "default"),
     "evaluate-sequence-105": lambda: _evaluate_tables(RESULTS / "evaluate" / "sequence_105"),
     "fusion-accuracy": lambda: _read_tables(RESULTS / "fusion_accuracy.md"),
-    "bench-online": lambda: _read_tables(RESULTS / "bench_online.md"),
+    "bench-online": lambda: _online_tables(),
     "bench-fusion": lambda: _read_tables(RESULTS / "bench_fusion.md"),
     "fusion-checks": lambda: _read_tables(RESULTS / "fusion" / "fusion_checks.md"),
     "fusion-checks-105": lambda: _read_tables(RESULTS / "fusion" / "fusion_checks_sequence_105.md"),
@@ -67,6 +67,16 @@ SECTIONS = {
 
 def _read(path: Path) -> str | None:
     return path.read_text().strip() if path.is_file() else None
+
+
+def _online_tables() -> str | None:
+    """The online benchmark's rows of every back end it was run with, as one table."""
+    tables = [t for t in (_read_tables(p) for p in sorted(RESULTS.glob("bench_online*.md"))) if t]
+    if not tables:
+        return None
+    head = tables[0].splitlines()[:2]
+    rows = [ln for t in tables for ln in t.splitlines()[2:] if ln.startswith("|")]
+    return "\n".join(head + rows)
 
 
 def _read_tables(path: Path) -> str | None:

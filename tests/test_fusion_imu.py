@@ -29,6 +29,7 @@ from radar_odom.fusion.imu import (
     error_vehicle_velocity,
     radar_twist_factor,
     simulate_imu,
+    time_offset_covariance,
 )
 from radar_odom.fusion.synthetic import (
     DEFAULT_RADAR_STD,
@@ -36,6 +37,7 @@ from radar_odom.fusion.synthetic import (
     SCENARIO_IMU_RATE_HZ as IMU_RATE_HZ,
     seeded_drive,
     simulate_estimates,
+    smooth_drive,
 )
 from radar_odom.motion import se3_log
 
@@ -164,6 +166,31 @@ def test_biases_after_trajectory(full_runs, drive):
         GraphImu(None, None, imu=imu).biases()
 
 
+def test_fixed_lag_window_keeps_the_online_estimate_and_no_graph(drive, full_runs):
+    _, times, truth_poses, imu, estimates = drive
+    steps = make_steps(estimates, EXTRINSICS)
+    full = full_runs["online"].poses[1:]
+    # a window longer than the drive marginalises nothing: the same updates as full iSAM2
+    long = GraphImu(None, None, imu=imu, lag_s=2 * (times[-1] - times[0]))
+    np.testing.assert_array_equal(np.array([long.add(s).pose for s in steps]), full)
+    window = GraphImu(None, None, imu=imu, lag_s=1.0)
+    online = np.array([window.add(s).pose for s in steps])
+    # marginalising what left the 1 s window moves the newest pose by far less than its
+    # ~3 cm standard deviation (measured 5 mm on this drive)
+    assert np.max(np.linalg.norm(online[:, :3, 3] - full[:, :3, 3], axis=1)) < 0.02
+    assert window.graph.size() == 0  # no copy of the graph: memory bounded by the window
+    traj = window.trajectory()
+    assert len(traj) == len(times) + 1 and traj.covariances is None
+    np.testing.assert_array_equal(traj.poses[-1], online[-1])
+    assert _rms(pose_errors(traj, truth_poses)[0]) < _rms(pose_errors(full_runs["dead-reckoning"], truth_poses)[0])
+    assert window.biases().shape == (len(times) + 1, 6)
+    with pytest.raises(EstimationError, match="lag_s None to optimise"):
+        window.optimize()
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(ConfigError, match="lag_s None or > 0"):
+            GraphImu(None, None, imu=imu, lag_s=bad)
+
+
 def test_simulated_imu_is_seeded_and_states_its_errors(drive):
     truth, times = drive[0], drive[1]
     end = interval_bounds(times)[-1]
@@ -219,11 +246,39 @@ def test_errors_change_the_measurements_as_modelled(drive):
 def test_covering_noise_widens_what_the_errors_need():
     stated = ImuErrors().stated(ImuNoise())
     cover = stated.covering(FusionConfig().dynamics)
-    assert cover.scale_factor_std == cover.misalignment_std_rad == cover.time_offset_std_s == 0
-    assert cover.accel_bias_prior_std > stated.accel_bias_prior_std
-    assert cover.gyro_bias_prior_std > stated.gyro_bias_prior_std
+    assert cover.scale_factor_std == cover.misalignment_std_rad == 0
+    assert cover.accel_bias_prior_std > stated.accel_bias_prior_std  # the accelerometer's errors act on gravity
     assert cover.gyro_bias_random_walk > stated.gyro_bias_random_walk
+    assert cover.accel_bias_random_walk > stated.accel_bias_random_walk
+    # a clock offset is no bias: it stays stated for the radar factors, the bias prior unchanged
+    assert cover.time_offset_std_s == stated.time_offset_std_s == 0.005
+    assert cover.gyro_bias_prior_std == stated.gyro_bias_prior_std
     assert ImuNoise().covering(FusionConfig().dynamics) == ImuNoise()  # nothing stated: unchanged
+    only_offset = replace(ImuNoise(), time_offset_std_s=0.005)
+    assert only_offset.covering(FusionConfig().dynamics) == only_offset
+
+
+def test_time_offset_covariance_is_the_offset_times_the_twists_rate_of_change():
+    # smooth body twist (analytic derivative), a noiseless 500 Hz IMU, radar on a lever arm
+    truth, _ = smooth_drive(40, rate_hz=10.0, substeps=50)
+    quiet = ImuNoise(1e-12, 1e-12, 1e-12, 1e-12, 1e-12, 1e-12)
+    imu = simulate_imu(truth, 500.0, 0.0, 4.0, np.random.default_rng(0), noise=quiet)
+    r_br, p_br = EXTRINSICS[:3, :3], EXTRINSICS[:3, 3]
+    for t0 in (0.3, 1.1, 2.6, 3.4):
+        t1 = t0 + 0.1
+        tm = (t0 + t1) / 2
+        pose, twist = truth.poses(np.array([tm]))[0], truth.twist_at(np.array([tm]))[0]
+        v_dot = np.array([np.cos(0.5 * tm), 0.0, 0.0])
+        w_dot = np.array([0.018 * np.cos(0.9 * tm), -0.018 * np.sin(0.6 * tm), 0.1 * np.cos(0.4 * tm + 0.3)])
+        expected = np.concatenate([r_br.T @ (v_dot + np.cross(w_dot, p_br)), r_br.T @ w_dot])
+        delta = 0.005
+        cov = time_offset_covariance(imu, t0, t1, pose[:3, :3], twist[:3], EXTRINSICS, delta)
+        values, vectors = np.linalg.eigh(cov)
+        assert values[:-1].max() < 1e-12 * values[-1]  # rank one: the offset is one number
+        d = vectors[:, -1] * np.sqrt(values[-1]) / delta
+        d *= np.sign(d @ expected)
+        np.testing.assert_allclose(d, expected, rtol=0, atol=0.01 * np.linalg.norm(expected))
+    assert not time_offset_covariance(imu, 0.3, 0.4, np.eye(3), np.zeros(3), None, 0.0).any()
 
 
 def test_bad_inputs_are_rejected(drive):

@@ -43,7 +43,8 @@ time-weighted mean gyroscope sample over the step and ``T_br = [[R_br, p_br], [0
 over the observed components only (variance below
 :data:`~radar_odom.fusion.ekf.OBSERVED_VARIANCE_LIMIT`), with the gyroscope's white noise
 averaged over the step (``n_g^2 / T_step``) added to the radar's covariance through the
-Jacobian on ``w_bar``, and the chi-square gate of :func:`~radar_odom.fusion.ekf.innovation_gate`;
+Jacobian on ``w_bar``, and the stated IMU-radar clock offset's mismatch
+(:func:`~radar_odom.fusion.imu.time_offset_covariance`), and the chi-square gate of :func:`~radar_odom.fusion.ekf.innovation_gate`;
 a measurement that passes is applied with its covariance inflated by the configured robust
 loss (:func:`robust_inflation`).
 With a :class:`~radar_odom.fusion.base.VehicleModel`, the pseudo-measurement
@@ -74,7 +75,7 @@ from numpy.typing import ArrayLike, NDArray
 from radar_odom.errors import ConfigError, DataFormatError
 from radar_odom.fusion.base import FusionConfig, PoseEstimate, RadarStep, VehicleModel, as_pose, register_backend
 from radar_odom.fusion.ekf import GateResult, innovation_gate, observed_components
-from radar_odom.fusion.imu import ImuMeasurements, ImuNoise
+from radar_odom.fusion.imu import ImuMeasurements, ImuNoise, time_offset_covariance
 from radar_odom.fusion.trajectory import Trajectory
 from radar_odom.motion import hat, so3_exp, so3_log, so3_right_jacobian
 
@@ -806,8 +807,13 @@ class EkfImuBackend:
             segs = first + second
             gyro_mean = sum(s.gyro_radps * s.dt_s for s in segs) / step.dt_s
             extrinsics = np.eye(4) if step.extrinsics is None else step.extrinsics
+            rot = ekf.state.rotation
+            clock = time_offset_covariance(
+                self.imu, step.t_start_s, step.t_end_s, rot, rot.T @ ekf.state.velocity_mps, extrinsics,
+                self.imu.noise.time_offset_std_s,
+            )
             gate = ekf.update_radar(
-                step.radar_twist, step.radar_covariance, gyro_mean,
+                step.radar_twist, np.asarray(step.radar_covariance, dtype=np.float64) + clock, gyro_mean,
                 ekf.noise.gyro_noise_density**2 / step.dt_s, extrinsics, self.gate_probability,
                 self.config.robust, self.config.robust_k,
             )

@@ -31,10 +31,12 @@ Per boundary ``k``: pose ``X_k``, world velocity ``V_k``, bias ``B_k``.
 
 A bridged interval is carried by the IMU factor (and the vehicle factor) alone.
 
-Calibration errors that the factor graph does not estimate (scale factors, misalignment, a
-time offset) are folded into the noise model: :meth:`ImuNoise.covering` widens the bias
-prior and the bias random walk by what those errors do to the measurements on a platform
-with the stated :class:`~radar_odom.fusion.base.VehicleDynamics` (see its Notes).
+Calibration errors that the factor graph does not estimate are stated, not ignored: scale
+factors and misalignment are folded into the noise model (:meth:`ImuNoise.covering` widens
+the bias prior and the bias random walk by what those errors do to the measurements on a
+platform with the stated :class:`~radar_odom.fusion.base.VehicleDynamics`, see its Notes);
+a clock offset between the IMU and the radar widens each radar factor along the direction
+the motion changes in (:func:`time_offset_covariance`).
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ __all__ = [
     "preintegrate",
     "error_radar_twist",
     "radar_twist_factor",
+    "time_offset_covariance",
     "error_vehicle_velocity",
     "vehicle_velocity_factor",
     "GraphImu",
@@ -202,8 +205,8 @@ class ImuNoise:
         Returns
         -------
         ImuNoise
-            ``self`` when no calibration error is stated; otherwise a model with the
-            calibration fields zero and the widened bias prior and random walk below.
+            ``self`` when no scale or misalignment error is stated; otherwise a model with
+            those two fields zero and the widened bias prior and random walk below.
 
         Notes
         -----
@@ -218,26 +221,25 @@ class ImuNoise:
           twist as a random walk of density ``q = 2 sigma^2 tau`` (:attr:`VehicleDynamics.twist_psd`),
           so ``c x`` is one of density ``c^2 q``, added to the bias random walk.
 
-        A time offset ``delta`` adds ``delta x'``: zero mean with the standard deviation
-        ``delta sigma`` of the acceleration, and bounded (its integral is ``delta`` times the
-        change of ``x``), so it widens the bias prior by ``delta sigma`` rather than the walk.
+        A time offset ``delta`` is not folded in here: it adds ``delta x'``, zero mean and
+        bounded (its integral over any interval is ``delta`` times the change of ``x``), which
+        is no bias. The back ends add it to each radar measurement instead, along the
+        direction the motion changes in (:func:`time_offset_covariance`); ``time_offset_std_s``
+        is kept. (Widening the gyroscope's bias prior by ``delta`` times the stated angular
+        acceleration, as this did before, let the heading drift five times faster than the
+        sensor's own bias allows.)
         """
         c2 = self.scale_factor_std**2 + 2 * self.misalignment_std_rad**2
-        delta = self.time_offset_std_s
-        if c2 == 0 and delta == 0:
+        if c2 == 0:
             return self
         q_lin, q_ang = dynamics.twist_psd[0], dynamics.twist_psd[3]
-        accel_prior2 = self.accel_bias_prior_std**2 + c2 * gravity_mps2**2 + (delta * dynamics.accel_std_mps2) ** 2
-        gyro_prior2 = self.gyro_bias_prior_std**2 + (delta * dynamics.angular_accel_std_radps2) ** 2
         return replace(
             self,
             accel_bias_random_walk=math.sqrt(self.accel_bias_random_walk**2 + c2 * q_lin),
             gyro_bias_random_walk=math.sqrt(self.gyro_bias_random_walk**2 + c2 * q_ang),
-            accel_bias_prior_std=math.sqrt(accel_prior2),
-            gyro_bias_prior_std=math.sqrt(gyro_prior2),
+            accel_bias_prior_std=math.sqrt(self.accel_bias_prior_std**2 + c2 * gravity_mps2**2),
             scale_factor_std=0.0,
             misalignment_std_rad=0.0,
-            time_offset_std_s=0.0,
         )
 
 
@@ -418,6 +420,25 @@ class ImuMeasurements:
     def period_s(self) -> float:
         """Median sample period [s] (the last sample is held this long)."""
         return float(np.median(np.diff(self.times_s)))
+
+    def mean(self, t0_s: float, t1_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Time-weighted mean (specific force [m/s^2], rate [rad/s]) over ``[t0_s, t1_s]``.
+
+        Each sample holds until the next one (the last one indefinitely); an empty interval
+        gives the sample in force at ``t0_s``.
+
+        Returns
+        -------
+        ((3,) array, (3,) array)
+        """
+        t = self.times_s
+        lo = max(int(np.searchsorted(t, t0_s, side="right")) - 1, 0)
+        hi = max(int(np.searchsorted(t, t1_s, side="left")), lo + 1)
+        weights = np.diff(np.clip(np.append(t[lo:hi], np.inf), t0_s, t1_s))
+        total = weights.sum()
+        if total <= 0:
+            return self.accel_mps2[lo].copy(), self.gyro_radps[lo].copy()
+        return weights @ self.accel_mps2[lo:hi] / total, weights @ self.gyro_radps[lo:hi] / total
 
     def summary(self) -> dict[str, Any]:
         """JSON-serialisable description for a pipeline's settings: rate, noise model and,
@@ -745,13 +766,62 @@ def radar_twist_factor(keys: tuple[int, int, int, int], step: RadarStep, config:
 
 def _mean_yaw_rate(imu: ImuMeasurements, t0: float, t1: float) -> float:
     """Mean z gyroscope reading over ``[t0, t1]`` [rad/s] (samples hold until the next)."""
-    t = imu.times_s
-    lo = max(int(np.searchsorted(t, t0, side="right")) - 1, 0)
-    hi = int(np.searchsorted(t, t1, side="left"))
-    edges = np.clip(np.append(t[lo:hi], np.inf), t0, t1)
-    weights = np.diff(edges)
-    total = weights.sum()
-    return float(weights @ imu.gyro_radps[lo:hi, 2] / total) if total > 0 else 0.0
+    return float(imu.mean(t0, t1)[1][2])
+
+
+def time_offset_covariance(
+    imu: ImuMeasurements,
+    t0_s: float,
+    t1_s: float,
+    rotation: ArrayLike,
+    body_velocity_mps: ArrayLike,
+    extrinsics: ArrayLike | None,
+    offset_std_s: float,
+) -> NDArray[np.float64]:
+    """Covariance (6, 6) of the radar twist's mismatch with the IMU's over a step when the
+    IMU's clock is off the radar's by an unknown ``delta`` of standard deviation ``offset_std_s``.
+
+    The IMU then describes the motion at ``t - delta``: its states differ from the radar's
+    twist at ``t`` by ``delta`` times the twist's rate of change, a rank-one error along the
+    direction the motion is changing in. It is bounded (no bias, no drift: its integral over
+    any interval is ``delta`` times the change of the twist), so it belongs to the comparison
+    of the two sensors, not to the IMU's bias. The rate of change comes from the IMU over the
+    step: ``d(v_b)/dt = f + R^T g - w x v_b`` and ``dw/dt`` from the gyro's means over the two
+    halves of the step, carried to the radar frame as ``v_r = R_br^T (v_b + w x p_br)``,
+    ``w_r = R_br^T w``.
+
+    Parameters
+    ----------
+    imu : ImuMeasurements
+        Covering ``[t0_s, t1_s]``.
+    t0_s, t1_s : float
+        The step [s].
+    rotation : (3, 3) array
+        Body-to-world rotation during the step (for gravity in the body frame).
+    body_velocity_mps : (3,) array
+        Body-frame velocity [m/s].
+    extrinsics : (4, 4) array or None
+        Radar pose in the body frame ``T_br`` (identity when None).
+    offset_std_s : float
+        Standard deviation of the clock offset [s]; 0 gives zeros.
+
+    Returns
+    -------
+    (6, 6) array
+        In the radar twist's (v [m/s], w [rad/s]) order [SI^2].
+    """
+    if offset_std_s == 0 or t1_s <= t0_s:
+        return np.zeros((6, 6))
+    t_mid = (t0_s + t1_s) / 2
+    f, w = imu.mean(t0_s, t1_s)
+    w_dot = (imu.mean(t_mid, t1_s)[1] - imu.mean(t0_s, t_mid)[1]) / (t_mid - t0_s)
+    r = np.asarray(rotation, dtype=np.float64)
+    v_b = np.asarray(body_velocity_mps, dtype=np.float64)
+    v_dot = f + r.T @ np.array([0.0, 0.0, -imu.gravity_mps2]) - np.cross(w, v_b)
+    t_br = np.eye(4) if extrinsics is None else np.asarray(extrinsics, dtype=np.float64)
+    r_br, p_br = t_br[:3, :3], t_br[:3, 3]
+    d = np.concatenate([r_br.T @ (v_dot + np.cross(w_dot, p_br)), r_br.T @ w_dot])
+    return offset_std_s**2 * np.outer(d, d)
 
 
 def error_vehicle_velocity(
@@ -837,6 +907,12 @@ class GraphImu:
     whole graph from the iSAM2 estimate (to convergence) and returns every pose with its
     marginal covariance (GTSAM ``Marginals``).
 
+    With ``lag_s`` set the smoother keeps only the variables of the last ``lag_s`` seconds
+    (GTSAM's ``IncrementalFixedLagSmoother``; older ones are marginalised into a prior on the
+    window) and no copy of the graph, so memory and time per step stay constant over any
+    drive; :meth:`trajectory` then returns every pose (and :meth:`biases` every bias) as last
+    estimated, the older ones as they left the window, without covariances.
+
     Parameters
     ----------
     initial_pose : (4, 4) array, optional
@@ -849,17 +925,22 @@ class GraphImu:
         Body-frame IMU samples covering all boundaries.
     covariances : bool
         Compute marginal pose covariances (online and smoothed).
+    lag_s : float, optional
+        Length of the fixed-lag window [s]; None keeps every variable (full iSAM2, and the
+        whole graph for the smoothed solution).
 
     Raises
     ------
     ConfigError
-        If ``imu`` is not :class:`ImuMeasurements` or ``initial_pose`` is not a rigid transform.
+        If ``imu`` is not :class:`ImuMeasurements`, ``initial_pose`` is not a rigid transform
+        or ``lag_s`` is not positive.
     """
 
     name: ClassVar[str]
     """Registered name, ``"gtsam-imu"``."""
     modes: ClassVar[tuple[str, ...]] = ("online", "smoothed")
     needs_imu: ClassVar[bool] = True
+    windowed: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -867,9 +948,15 @@ class GraphImu:
         config: FusionConfig | None = None,
         imu: ImuMeasurements | None = None,
         covariances: bool = True,
+        lag_s: float | None = None,
     ) -> None:
         if not isinstance(imu, ImuMeasurements):
             raise ConfigError(f"gtsam-imu: expected imu=ImuMeasurements, got {type(imu).__name__}")
+        if lag_s is not None and (
+            isinstance(lag_s, bool) or not isinstance(lag_s, (int, float)) or not (math.isfinite(lag_s) and lag_s > 0)
+        ):
+            raise ConfigError(f"gtsam-imu: expected lag_s None or > 0 [s], got {lag_s!r}")
+        self.lag_s = None if lag_s is None else float(lag_s)
         self.config = config or FusionConfig()
         self.imu = imu
         self.noise = imu.noise.covering(self.config.dynamics, imu.gravity_mps2)
@@ -889,10 +976,13 @@ class GraphImu:
         # QR rather than Cholesky: the tight initial-pose prior next to weak velocity and bias
         # directions makes the incremental normal equations too ill-conditioned for Cholesky.
         params.setFactorization("QR")
-        self.isam = gtsam.ISAM2(params)
+        self.isam = gtsam.ISAM2(params) if self.lag_s is None else gtsam.IncrementalFixedLagSmoother(self.lag_s, params)
         self._times: list[float] = []
         self._bridged = [False]
         self.result: gtsam.Values | None = None
+        self._final_poses: list[NDArray[np.float64]] = []
+        """Windowed: each pose as last estimated (the older ones as they left the window)."""
+        self._final_biases: list[NDArray[np.float64]] = []
 
     def _first_factors(self, step: RadarStep, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
         self._times.append(step.t_start_s)
@@ -943,6 +1033,7 @@ class GraphImu:
         graph.add(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), Bk(k), Bk(k + 1), pim))
         predicted = pim.predict(gtsam.NavState(pose_k, vel_k), bias_k)
         if step.measured:
+            step = self._with_time_offset(step, predicted, bias_k)
             step = self._gate_rotation(step, pose_k, predicted.pose(), len(self._times) - 1)
             radar = radar_twist_factor((X(k), V(k), X(k + 1), V(k + 1)), step, self.config)
             if radar is not None:
@@ -954,9 +1045,12 @@ class GraphImu:
         values.insert(X(k + 1), predicted.pose())
         values.insert(V(k + 1), predicted.velocity())
         values.insert(Bk(k + 1), bias_k)
-        self.graph.push_back(graph)
-        self.initial.insert(values)
-        self.isam.update(graph, values)
+        if self.lag_s is None:
+            self.graph.push_back(graph)
+            self.initial.insert(values)
+            self.isam.update(graph, values)
+        else:
+            self._update_window(graph, values, k, step.t_end_s)
         pose = self.isam.calculateEstimatePose3(X(k + 1))
         self._state = (
             pose,
@@ -967,6 +1061,36 @@ class GraphImu:
         self._bridged.append(not step.measured)
         cov = to_gtsam_covariance(self.isam.marginalCovariance(X(k + 1))) if self.covariances else None
         return PoseEstimate(step.t_end_s, pose.matrix(), cov, not step.measured)
+
+    def _update_window(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, k: int, t_end_s: float) -> None:
+        """One fixed-lag update; record every estimate still in the window (the last one
+        recorded for a variable is the one it left the window with)."""
+        stamps = gtsam.FixedLagSmootherKeyTimestampMap()
+        for key in values.keys():
+            stamps.insert((key, t_end_s if key in (X(k + 1), V(k + 1), Bk(k + 1)) else self._times[0]))
+        self.isam.update(graph, values, stamps)
+        estimate = self.isam.calculateEstimate()
+        self._final_poses.append(np.zeros((4, 4)))
+        self._final_biases.append(np.zeros(6))
+        if k == 0:
+            self._final_poses.append(np.zeros((4, 4)))
+            self._final_biases.append(np.zeros(6))
+        for j in range(k + 1, -1, -1):
+            if not estimate.exists(X(j)):
+                break
+            self._final_poses[j] = estimate.atPose3(X(j)).matrix()
+            self._final_biases[j] = estimate.atConstantBias(Bk(j)).vector()
+
+    def _with_time_offset(self, step: RadarStep, predicted: gtsam.NavState, bias: gtsam.imuBias.ConstantBias) -> RadarStep:
+        """The step with the stated IMU-radar clock offset's mismatch added to its radar
+        covariance (:func:`time_offset_covariance`, at the IMU's prediction of the step's end)."""
+        delta = self.imu.noise.time_offset_std_s
+        if delta == 0 or step.radar_covariance is None:
+            return step
+        rot = predicted.pose().rotation().matrix()
+        v_body = rot.T @ np.asarray(predicted.velocity(), dtype=np.float64)
+        extra = time_offset_covariance(self.imu, step.t_start_s, step.t_end_s, rot, v_body, step.extrinsics, delta)
+        return replace(step, radar_covariance=np.asarray(step.radar_covariance, dtype=np.float64) + extra)
 
     def _gate_rotation(self, step: RadarStep, pose_k: gtsam.Pose3, predicted: gtsam.Pose3, index: int) -> RadarStep:
         """The step with its radar rotation dropped when the gyroscope contradicts it.
@@ -1017,6 +1141,11 @@ class GraphImu:
         """
         if not self._times:
             raise EstimationError("gtsam-imu: expected at least one step before optimising, got none")
+        if self.lag_s is not None:
+            raise EstimationError(
+                f"gtsam-imu: expected lag_s None to optimise the whole graph, got lag_s={self.lag_s} "
+                "(the fixed-lag smoother keeps no copy of it)"
+            )
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(_LM_MAX_ITERATIONS)
         params.setRelativeErrorTol(_LM_RELATIVE_TOL)
@@ -1051,8 +1180,12 @@ class GraphImu:
         EstimationError
             As :meth:`optimize`.
         """
-        result = self.optimize()
         n = len(self._times)
+        if self.lag_s is not None:
+            if not self._times:
+                raise EstimationError("gtsam-imu: expected at least one step before the trajectory, got none")
+            return Trajectory(np.array(self._times), np.array(self._final_poses), None, self.name, np.array(self._bridged))
+        result = self.optimize()
         poses = np.array([result.atPose3(X(k)).matrix() for k in range(n)])
         covs = self._marginals(result) if self.covariances else None
         self.result = result
@@ -1071,6 +1204,10 @@ class GraphImu:
         EstimationError
             If :meth:`trajectory` has not been called.
         """
+        if self.lag_s is not None:
+            if not self._times:
+                raise EstimationError("gtsam-imu: expected at least one step before biases(), got none")
+            return np.array(self._final_biases)
         if self.result is None:
             raise EstimationError("gtsam-imu: expected trajectory() before biases(), got no smoothed solution")
         return np.array([self.result.atConstantBias(Bk(k)).vector() for k in range(len(self._times))])
