@@ -59,6 +59,8 @@ def child(frames: int, backend: str, lag_s: float) -> dict:
         imu = simulate_imu(truth, IMU_RATE_HZ, 0.0, times[-1] + 1.0 / RATE_HZ, np.random.default_rng(SEED + 1), errors=ImuErrors())
     del truth
     odo = RadarOdometry(_Replay(), backend, extrinsics=extrinsics, imu=imu, lag_s=lag_s, keep_history=False)
+    # Every estimate is made (and kept) before the first frame, so the growth after the
+    # checkpoint is the odometry's own: freed inputs would leave room the allocator reuses.
     seconds = np.empty(frames)
     rss_at_checkpoint = None
     last = None
@@ -66,14 +68,13 @@ def child(frames: int, backend: str, lag_s: float) -> dict:
         t0 = time.perf_counter()
         last = odo.register_estimate(e, 1.0 / RATE_HZ)
         seconds[k] = time.perf_counter() - t0
-        estimates[k] = None  # the stream is consumed: only the odometry's own memory remains
         if k + 1 == CHECKPOINT:
             rss_at_checkpoint = rss_mib()
     final_error = float(np.linalg.norm(last.pose.pose[:3, 3] - truth_end[:3, 3]))
     return {
         "frames": frames,
         "backend": backend,
-        "lag_s": lag_s,
+        "lag_s": lag_s if getattr(backend_class(backend), "windowed", False) else None,
         "rss_checkpoint_mib": rss_at_checkpoint,
         "rss_end_mib": rss_mib(),
         "median_ms": float(np.median(seconds) * 1e3),
@@ -111,7 +112,7 @@ def main() -> None:
             "| frames | back end | lag s | RSS after 1000 frames MiB | RSS at the end MiB | growth MiB "
             "| median ms/frame | p99 ms/frame | final position error m |",
             "|---|---|---|---|---|---|---|---|---|",
-            f"| {r['frames']} | {r['backend']} | {r['lag_s']} | {r['rss_checkpoint_mib']:.1f} | {r['rss_end_mib']:.1f} "
+            f"| {r['frames']} | {r['backend']} | {'-' if r['lag_s'] is None else r['lag_s']} | {r['rss_checkpoint_mib']:.1f} | {r['rss_end_mib']:.1f} "
             f"| {growth:.1f} | {r['median_ms']:.2f} | {r['p99_ms']:.2f} | {r['final_position_error_m']:.2f} |",
             "",
         ]

@@ -6,8 +6,9 @@ estimate into a body step (:class:`~radar_odom.fusion.base.StepBuilder`: priors,
 model, extrinsics, invalid frames bridged from the past only), feeds it to an online fusion
 back end and returns the newest pose with its covariance. Nothing it returns depends on a
 later frame. With the default ``gtsam-isam2`` back end (and with ``gtsam-imu``) the smoother
-keeps a fixed-lag window (``lag_s``), so memory and time per frame stay constant over any
-drive (``evaluation/bench_online.py`` measures it over 10 000 frames).
+keeps a fixed-lag window (``lag_s``), so the optimisation's memory and time per frame stay
+bounded over any drive; the back end's record of every pose (for its ``trajectory()``, about
+0.5 kB per frame) is what grows (``evaluation/bench_online.py`` measures it over 10 000 frames).
 
 For a whole recording at once, smoothed, see :func:`radar_odom.fusion.fuse`.
 """
@@ -71,7 +72,8 @@ class RadarOdometry:
         Window of the fixed-lag smoother for ``gtsam-isam2`` and ``gtsam-imu`` [s]; None keeps
         every pose (memory and time per frame grow with the drive).
     keep_history : bool
-        Keep every returned pose for :meth:`trajectory` (about 0.4 kB per frame).
+        Keep every returned pose for :meth:`trajectory` (about 0.4 kB per frame; the back end
+        keeps its own record besides).
 
     Raises
     ------

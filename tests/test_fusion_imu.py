@@ -15,6 +15,7 @@ import pytest
 from radar_odom.egomotion.base import EgoMotion
 from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.fusion import FusionConfig, Trajectory, VehicleModel, fuse, make_steps, pose_errors
+from radar_odom.fusion.api import make_backend
 from radar_odom.fusion.base import interval_bounds
 from radar_odom.fusion.graph import X
 from radar_odom.fusion.imu import (
@@ -174,7 +175,14 @@ def test_fixed_lag_window_keeps_the_online_estimate_and_no_graph(drive, full_run
     long = GraphImu(None, None, imu=imu, lag_s=2 * (times[-1] - times[0]))
     np.testing.assert_array_equal(np.array([long.add(s).pose for s in steps]), full)
     window = GraphImu(None, None, imu=imu, lag_s=1.0)
-    online = np.array([window.add(s).pose for s in steps])
+    online, last_seen = [], {}
+    for s in steps:
+        online.append(window.add(s).pose)
+        estimate = window.isam.calculateEstimate()
+        for j in range(len(online) + 1):
+            if estimate.exists(X(j)):
+                last_seen[j] = estimate.atPose3(X(j)).matrix()
+    online = np.array(online)
     # marginalising what left the 1 s window moves the newest pose by far less than its
     # ~3 cm standard deviation (measured 5 mm on this drive)
     assert np.max(np.linalg.norm(online[:, :3, 3] - full[:, :3, 3], axis=1)) < 0.02
@@ -182,13 +190,35 @@ def test_fixed_lag_window_keeps_the_online_estimate_and_no_graph(drive, full_run
     traj = window.trajectory()
     assert len(traj) == len(times) + 1 and traj.covariances is None
     np.testing.assert_array_equal(traj.poses[-1], online[-1])
-    assert _rms(pose_errors(traj, truth_poses)[0]) < _rms(pose_errors(full_runs["dead-reckoning"], truth_poses)[0])
+    # each pose as it left the window (its last estimate there), not as first estimated
+    np.testing.assert_array_equal(traj.poses, np.array([last_seen[j] for j in range(len(traj))]))
+    assert np.max(np.abs(traj.poses[1:-1, :3, 3] - online[:-1, :3, 3])) > 1e-4
+    # the window stays bounded: about lag / dt boundaries of three variables each
+    n_window = window.isam.calculateEstimate().size()
+    assert n_window <= 3 * (1.0 / (times[1] - times[0]) + 3)
     assert window.biases().shape == (len(times) + 1, 6)
     with pytest.raises(EstimationError, match="lag_s None to optimise"):
         window.optimize()
-    for bad in (0.0, -1.0, float("nan"), True):
+    for bad in (0.0, -1.0, float("nan"), True, "2"):
         with pytest.raises(ConfigError, match="lag_s None or > 0"):
             GraphImu(None, None, imu=imu, lag_s=bad)
+    assert GraphImu(None, None, imu=imu, lag_s=np.float32(2.0)).lag_s == 2.0
+    with pytest.raises(ConfigError, match="lag_s at least one step"):
+        GraphImu(None, None, imu=imu, lag_s=0.005).add(steps[0])  # the step is 0.02 s
+
+
+@pytest.mark.parametrize("backend", ["ekf-imu", "gtsam-imu"])
+def test_a_stated_clock_offset_loosens_the_radar_updates(drive, backend):
+    # the same IMU samples, stated with and without a clock offset: only the radar
+    # measurements' covariance differs (the bias prior does not), and the poses with it
+    _, _, truth_poses, imu, estimates = drive
+    steps = make_steps(estimates, EXTRINSICS)[:60]
+    runs = {}
+    for offset in (0.0, 0.02):
+        stated = replace(imu, noise=replace(imu.noise, time_offset_std_s=offset))
+        fusion = make_backend(backend, None, None, imu=stated)
+        runs[offset] = np.array([fusion.add(s).pose for s in steps])
+    assert np.max(np.abs(runs[0.02][:, :3, 3] - runs[0.0][:, :3, 3])) > 1e-5
 
 
 def test_simulated_imu_is_seeded_and_states_its_errors(drive):
@@ -269,7 +299,8 @@ def test_time_offset_covariance_is_the_offset_times_the_twists_rate_of_change():
         tm = (t0 + t1) / 2
         pose, twist = truth.poses(np.array([tm]))[0], truth.twist_at(np.array([tm]))[0]
         v_dot = np.array([np.cos(0.5 * tm), 0.0, 0.0])
-        w_dot = np.array([0.018 * np.cos(0.9 * tm), -0.018 * np.sin(0.6 * tm), 0.1 * np.cos(0.4 * tm + 0.3)])
+        tc = t1 - 0.1  # the gyro is differenced over [t1 - 0.2, t1] (causal, less noisy than one step)
+        w_dot = np.array([0.018 * np.cos(0.9 * tc), -0.018 * np.sin(0.6 * tc), 0.1 * np.cos(0.4 * tc + 0.3)])
         expected = np.concatenate([r_br.T @ (v_dot + np.cross(w_dot, p_br)), r_br.T @ w_dot])
         delta = 0.005
         cov = time_offset_covariance(imu, t0, t1, pose[:3, :3], twist[:3], EXTRINSICS, delta)

@@ -9,7 +9,7 @@ from radar_odom.fusion import FusionConfig, VehicleModel, fuse, fuse_modes
 from radar_odom.fusion.base import adjoint
 from radar_odom.fusion.synthetic import DEFAULT_RADAR_STD, SCENARIO_EXTRINSICS, seeded_drive, simulate_estimates
 from radar_odom.fusion.trajectory import pose_errors
-from radar_odom.odometry import RadarOdometry
+from radar_odom.odometry import DEFAULT_LAG_S, RadarOdometry
 
 PERIOD_S = 0.02  # the seeded drive's update period (50 Hz)
 
@@ -72,6 +72,19 @@ def test_batch_online_mode_is_causal_too(drive, backend):
     kw = dict(extrinsics=SCENARIO_EXTRINSICS, initial_pose=truth_poses[0], mode="online")
     a, b = fuse(estimates, backend, **kw), fuse(other, backend, **kw)
     np.testing.assert_array_equal(a.poses[: k + 1], b.poses[: k + 1])  # pose k + 1 ends estimate k's step
+
+
+def test_gtsam_imu_online_is_windowed_and_causal(drive):
+    truth_poses, estimates = drive
+    imu = seeded_drive()[3]
+    k = 150
+    other = list(estimates)
+    other[k] = _changed(other[k], 0.5)
+    a, odo = _online(estimates, "gtsam-imu", truth_poses, imu=imu)
+    b, _ = _online(other, "gtsam-imu", truth_poses, imu=imu)
+    assert odo.backend.lag_s == DEFAULT_LAG_S and odo.backend.graph.size() == 0  # bounded by default
+    np.testing.assert_array_equal(a[:k], b[:k])
+    assert np.max(np.abs(a[k:, :3, 3] - b[k:, :3, 3])) > 1e-3
 
 
 def test_fixed_lag_online_matches_full_isam2(drive):

@@ -764,8 +764,8 @@ class EkfImuBackend:
     def _start(self, step: RadarStep) -> RadarInertialEkf:
         r0 = self._pose0[:3, :3]
         state = ImuState(r0, self._pose0[:3, 3].copy(), r0 @ step.twist[:3], np.zeros(3), np.zeros(3))
-        # The sensor's calibration errors (scale, misalignment, time offset) folded into the
-        # bias prior and random walk, as gtsam-imu does.
+        # The sensor's scale and misalignment errors folded into the bias prior and random
+        # walk, as gtsam-imu does (its clock offset widens each radar update instead).
         nz = self.imu.noise.covering(self.config.dynamics, self.imu.gravity_mps2)
         cov_v = _INITIAL_VELOCITY_INFLATION * step.covariance[:3, :3] + np.diag(self.config.twist_psd[:3]) * step.dt_s / 2
         p = np.zeros((STATE_DIM, STATE_DIM))

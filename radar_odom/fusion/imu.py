@@ -42,6 +42,7 @@ the motion changes in (:func:`time_offset_covariance`).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, field, fields, replace
 from functools import partial
 from typing import Any, ClassVar
@@ -101,6 +102,8 @@ the smooth seeded drive) left a recorded drive at 20 m/s linearised at headings 
 by milliradians since (online ATE 1.75 times dead reckoning's on sequence_105 with yuan's
 estimates; 0.25 at 0). The time per step on these 300-400-step drives was the same as at
 1e-5."""
+_RATE_WINDOW_S = 0.1
+"""Half of the span over which :func:`time_offset_covariance` differences the gyro [s]."""
 _ISAM2_RELINEARIZE_SKIP = 1
 """iSAM2 checks for relinearisation every this many updates."""
 _LM_MAX_ITERATIONS = 100
@@ -150,7 +153,9 @@ class ImuNoise:
 
     The first six fields are the stochastic model of the preintegration; the last three are
     the datasheet's calibration uncertainties that the graph does not estimate (0: a perfectly
-    calibrated sensor). :meth:`covering` folds them into the stochastic model.
+    calibrated sensor). :meth:`covering` folds scale and misalignment into the stochastic
+    model; the back ends add the clock offset to each radar measurement
+    (:func:`time_offset_covariance`).
 
     Raises
     ------
@@ -193,7 +198,7 @@ class ImuNoise:
         return np.array([self.accel_bias_prior_std] * 3 + [self.gyro_bias_prior_std] * 3)
 
     def covering(self, dynamics: VehicleDynamics, gravity_mps2: float = STANDARD_GRAVITY_MPS2) -> "ImuNoise":
-        """A model without calibration errors whose bias prior and random walk cover them.
+        """A model without scale and misalignment errors whose bias prior and random walk cover them.
 
         Parameters
         ----------
@@ -427,10 +432,17 @@ class ImuMeasurements:
         Each sample holds until the next one (the last one indefinitely); an empty interval
         gives the sample in force at ``t0_s``.
 
+        Raises
+        ------
+        ConfigError
+            If ``t1_s < t0_s``.
+
         Returns
         -------
         ((3,) array, (3,) array)
         """
+        if not t1_s >= t0_s:
+            raise ConfigError(f"ImuMeasurements.mean: expected t1_s >= t0_s, got [{t0_s}, {t1_s}]")
         t = self.times_s
         lo = max(int(np.searchsorted(t, t0_s, side="right")) - 1, 0)
         hi = max(int(np.searchsorted(t, t1_s, side="left")), lo + 1)
@@ -785,10 +797,12 @@ def time_offset_covariance(
     twist at ``t`` by ``delta`` times the twist's rate of change, a rank-one error along the
     direction the motion is changing in. It is bounded (no bias, no drift: its integral over
     any interval is ``delta`` times the change of the twist), so it belongs to the comparison
-    of the two sensors, not to the IMU's bias. The rate of change comes from the IMU over the
-    step: ``d(v_b)/dt = f + R^T g - w x v_b`` and ``dw/dt`` from the gyro's means over the two
-    halves of the step, carried to the radar frame as ``v_r = R_br^T (v_b + w x p_br)``,
-    ``w_r = R_br^T w``.
+    of the two sensors, not to the IMU's bias. The rate of change comes from the IMU:
+    ``d(v_b)/dt = f + R^T g - w x v_b`` over the step and ``dw/dt`` from the gyro's means over
+    the two halves of the last ``2 max(T, 0.1 s)`` before the step's end, carried to the radar
+    frame as ``v_r = R_br^T (v_b + w x p_br)``, ``w_r = R_br^T w``. Meant for offsets of a few
+    milliseconds: a larger one also shifts the poses (``delta`` times the velocity and the
+    yaw rate, for as long as a manoeuvre lasts), which no per-step term covers; calibrate it.
 
     Parameters
     ----------
@@ -812,9 +826,13 @@ def time_offset_covariance(
     """
     if offset_std_s == 0 or t1_s <= t0_s:
         return np.zeros((6, 6))
-    t_mid = (t0_s + t1_s) / 2
     f, w = imu.mean(t0_s, t1_s)
-    w_dot = (imu.mean(t_mid, t1_s)[1] - imu.mean(t0_s, t_mid)[1]) / (t_mid - t0_s)
+    # dw/dt from the gyro's means over the two halves of the last 2 W before the step's end
+    # (causal): with W = 0.1 s the white noise leaves ~0.01 rad/s^2 (2e-4 rad/s/sqrt(Hz)),
+    # where the two halves of an 18.5 ms step left ~0.3, more than a car's angular acceleration.
+    start = max(float(imu.times_s[0]), t1_s - 2 * max(t1_s - t0_s, _RATE_WINDOW_S))
+    half = (t1_s - start) / 2
+    w_dot = (imu.mean(start + half, t1_s)[1] - imu.mean(start, start + half)[1]) / half
     r = np.asarray(rotation, dtype=np.float64)
     v_b = np.asarray(body_velocity_mps, dtype=np.float64)
     v_dot = f + r.T @ np.array([0.0, 0.0, -imu.gravity_mps2]) - np.cross(w, v_b)
@@ -903,15 +921,16 @@ class GraphImu:
     """Radar-inertial odometry over poses, world velocities and IMU biases (see the module).
 
     Online: :meth:`add` inserts the step's factors into iSAM2 and returns the newest pose with
-    its marginal covariance. Smoothed: :meth:`trajectory` runs Levenberg-Marquardt over the
-    whole graph from the iSAM2 estimate (to convergence) and returns every pose with its
-    marginal covariance (GTSAM ``Marginals``).
+    its marginal covariance. Smoothed (``lag_s`` None): :meth:`trajectory` runs
+    Levenberg-Marquardt over the whole graph from the iSAM2 estimate (to convergence) and
+    returns every pose with its marginal covariance.
 
     With ``lag_s`` set the smoother keeps only the variables of the last ``lag_s`` seconds
     (GTSAM's ``IncrementalFixedLagSmoother``; older ones are marginalised into a prior on the
-    window) and no copy of the graph, so memory and time per step stay constant over any
-    drive; :meth:`trajectory` then returns every pose (and :meth:`biases` every bias) as last
-    estimated, the older ones as they left the window, without covariances.
+    window) and no copy of the graph, so the optimisation's memory and time per step stay
+    bounded over any drive; what grows is the record of every pose and bias as last
+    estimated (about 0.5 kB per step), which :meth:`trajectory` (the older poses as they left
+    the window, without covariances) and :meth:`biases` return.
 
     Parameters
     ----------
@@ -926,14 +945,14 @@ class GraphImu:
     covariances : bool
         Compute marginal pose covariances (online and smoothed).
     lag_s : float, optional
-        Length of the fixed-lag window [s]; None keeps every variable (full iSAM2, and the
-        whole graph for the smoothed solution).
+        Length of the fixed-lag window [s], at least one step; None keeps every variable
+        (full iSAM2, and the whole graph for the smoothed solution).
 
     Raises
     ------
     ConfigError
         If ``imu`` is not :class:`ImuMeasurements`, ``initial_pose`` is not a rigid transform
-        or ``lag_s`` is not positive.
+        or ``lag_s`` is not a positive number (and, at :meth:`add`, shorter than the step).
     """
 
     name: ClassVar[str]
@@ -953,7 +972,7 @@ class GraphImu:
         if not isinstance(imu, ImuMeasurements):
             raise ConfigError(f"gtsam-imu: expected imu=ImuMeasurements, got {type(imu).__name__}")
         if lag_s is not None and (
-            isinstance(lag_s, bool) or not isinstance(lag_s, (int, float)) or not (math.isfinite(lag_s) and lag_s > 0)
+            isinstance(lag_s, bool) or not isinstance(lag_s, numbers.Real) or not (math.isfinite(lag_s) and lag_s > 0)
         ):
             raise ConfigError(f"gtsam-imu: expected lag_s None or > 0 [s], got {lag_s!r}")
         self.lag_s = None if lag_s is None else float(lag_s)
@@ -967,9 +986,9 @@ class GraphImu:
         self.covariances = covariances
         self._pose0 = as_pose("initial_pose", initial_pose)
         self.graph = gtsam.NonlinearFactorGraph()
-        """Every factor so far (the smoother's graph)."""
+        """Every factor so far (the smoother's graph); empty with ``lag_s``."""
         self.initial = gtsam.Values()
-        """The initial guess of every variable (IMU predictions from the online estimate)."""
+        """The initial guess of every variable (IMU predictions from the online estimate); empty with ``lag_s``."""
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(_ISAM2_RELINEARIZE_THRESHOLD)
         params.relinearizeSkip = _ISAM2_RELINEARIZE_SKIP
@@ -1023,6 +1042,11 @@ class GraphImu:
         DataFormatError
             If the IMU samples do not cover the interval or a measured step lacks its radar twist.
         """
+        if self.lag_s is not None and self.lag_s < step.dt_s:
+            raise ConfigError(
+                f"gtsam-imu: expected lag_s at least one step ({step.dt_s:.6g} s), got {self.lag_s:g} "
+                "(the window would marginalise the pose it has just added)"
+            )
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         k = len(self._times) - 1 if self._times else 0
@@ -1033,7 +1057,7 @@ class GraphImu:
         graph.add(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), Bk(k), Bk(k + 1), pim))
         predicted = pim.predict(gtsam.NavState(pose_k, vel_k), bias_k)
         if step.measured:
-            step = self._with_time_offset(step, predicted, bias_k)
+            step = self._with_time_offset(step, predicted)
             step = self._gate_rotation(step, pose_k, predicted.pose(), len(self._times) - 1)
             radar = radar_twist_factor((X(k), V(k), X(k + 1), V(k + 1)), step, self.config)
             if radar is not None:
@@ -1081,7 +1105,7 @@ class GraphImu:
             self._final_poses[j] = estimate.atPose3(X(j)).matrix()
             self._final_biases[j] = estimate.atConstantBias(Bk(j)).vector()
 
-    def _with_time_offset(self, step: RadarStep, predicted: gtsam.NavState, bias: gtsam.imuBias.ConstantBias) -> RadarStep:
+    def _with_time_offset(self, step: RadarStep, predicted: gtsam.NavState) -> RadarStep:
         """The step with the stated IMU-radar clock offset's mismatch added to its radar
         covariance (:func:`time_offset_covariance`, at the IMU's prediction of the step's end)."""
         delta = self.imu.noise.time_offset_std_s
@@ -1169,16 +1193,19 @@ class GraphImu:
     def trajectory(self) -> Trajectory:
         """The smoothed body trajectory (and marginal pose covariances when asked).
 
+        With ``lag_s``: every pose as last estimated (the older ones as they left the window),
+        without covariances.
+
         Returns
         -------
         Trajectory
             ``n_steps + 1`` poses; (6, 6) covariances in (v, omega) order ([m^2, rad^2]), or
-            None when not asked or when GTSAM cannot compute the marginals.
+            None when not asked, when windowed or when GTSAM cannot compute the marginals.
 
         Raises
         ------
         EstimationError
-            As :meth:`optimize`.
+            If no step has been added; without ``lag_s`` also as :meth:`optimize`.
         """
         n = len(self._times)
         if self.lag_s is not None:
@@ -1192,7 +1219,8 @@ class GraphImu:
         return Trajectory(np.array(self._times), poses, covs, self.name, np.array(self._bridged))
 
     def biases(self) -> NDArray[np.float64]:
-        """(N, 6) estimated (accelerometer, gyroscope) biases of the last :meth:`trajectory` call.
+        """(N, 6) estimated (accelerometer, gyroscope) biases of the last :meth:`trajectory`
+        call (with ``lag_s``: each as last estimated, no :meth:`trajectory` call needed).
 
         Returns
         -------
@@ -1202,7 +1230,7 @@ class GraphImu:
         Raises
         ------
         EstimationError
-            If :meth:`trajectory` has not been called.
+            If :meth:`trajectory` has not been called (windowed: if no step has been added).
         """
         if self.lag_s is not None:
             if not self._times:
