@@ -189,7 +189,13 @@ def test_vehicle_statement_jacobian_matches_numeric(compliance):
     gyro = np.array([0.01, -0.02, 0.3])
     num = _central(lambda dx: -vehicle_statement(state.retract(dx), vehicle, gyro)[0], np.zeros(STATE_DIM))
     innovation, h, noise = vehicle_statement(state, vehicle, gyro)
-    np.testing.assert_allclose(h, num, atol=1e-6)
+    # every column but the gyroscope bias's: the slip term's yaw rate is held at the state's
+    # bias (a compliance error would otherwise be averaged into the bias)
+    keep = np.r_[0:12]
+    np.testing.assert_allclose(h[:, keep], num[:, keep], atol=1e-6)
+    assert not h[:, 12:].any()
+    if compliance:
+        assert np.abs(num[0, 14]) > 0.1  # the statement does depend on it
     v_body = state.rotation.T @ state.velocity_mps
     wz = gyro[2] - state.gyro_bias_radps[2]
     np.testing.assert_allclose(-innovation, [v_body[1] + compliance * v_body[0] * abs(v_body[0]) * wz, v_body[2]], atol=1e-12)

@@ -459,7 +459,8 @@ def vehicle_statement(
     innovation : (2,) array
         ``-h(x)`` [m/s].
     jacobian : (2, 15) array
-        ``dh/d(error state)``.
+        ``dh/d(error state)``, except that the gyroscope bias's column is zero: ``wz`` is
+        held at the state's bias (see the comment in the code).
     noise : (2, 2) array
         Diagonal covariance [m^2/s^2]: the turn-loosened lateral and the vertical statement.
     """
@@ -471,9 +472,12 @@ def vehicle_statement(
     c, lateral_std = vehicle.lateral(v_body[0], wz)
     full = _body_velocity_jacobian(state)
     h = full[1:].copy()
-    # d(c wz): c = D0 vx |vx| moves with vx (row x of R^T v), wz with the gyroscope bias.
+    # d(c wz): c = D0 vx |vx| moves with vx (row x of R^T v). The yaw rate is taken as given,
+    # not as a measurement of the gyroscope bias: an error of the compliance D0 (stated
+    # +-50 %) makes the statement wrong by dD vx^2 wz for as long as a turn lasts, exactly as
+    # a bias error would, and a filter that took it as white noise on the bias would average
+    # it into the bias (gtsam-imu's vehicle factor also holds wz fixed).
     h[0] += 2 * vehicle.slip_compliance_rad_per_mps2 * abs(v_body[0]) * wz * full[0]
-    h[0, BG.start + 2] -= c
     innovation = -np.array([v_body[1] + c * wz, v_body[2]])
     return innovation, h, np.diag([lateral_std**2, vehicle.vertical_std_mps**2])
 
