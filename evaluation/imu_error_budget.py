@@ -1,6 +1,6 @@
 """What each calibration error of the simulated IMU costs the IMU back ends, on a stored run.
 
-    python evaluation/imu_error_budget.py [RUN_DIR] [--rows scene:method ...] [--workers W]
+    python evaluation/imu_error_budget.py [RUN_DIR] [--rows scene:method ...] [--workers W] [--imu-seeds N]
 
 For each row (default: every scene and method of the run with at least 90 % valid frames)
 the run's own estimates (``estimates/<scene>__<method>.json``) are fused again with the main
@@ -8,7 +8,8 @@ job's settings and an IMU that has none of the calibration errors of
 :class:`~radar_odom.fusion.imu.ImuErrors`, one at a time (initial biases, scale factors,
 misalignment, time offset) and all of them (the main job's IMU). Each cell is the
 SE(3)-aligned ATE over dead reckoning's: what the back end would reach with a perfectly
-calibrated IMU, and what each unestimated error takes away.
+calibrated IMU, and what each unestimated error takes away. ``--imu-seeds N`` adds rows with
+the main job's IMU drawn from N other seeds: how much one drive's ratio owes to its draw.
 
 Writes ``evaluation/results/fusion/imu_error_budget.md`` (or ``--out``).
 """
@@ -25,6 +26,7 @@ from radar_odom.evaluate import EvaluationConfig, _imu
 from radar_odom.fusion.api import run_backend
 from radar_odom.fusion.base import make_steps
 from radar_odom.fusion.imu import ImuErrors
+from radar_odom.atomic import write_text_atomic
 from radar_odom.metrics import evo_ape
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -49,17 +51,20 @@ def error_cases() -> list[tuple[str, ImuErrors]]:
     ]
 
 
-def budget_lines(job: tuple[Path, str, str, str, int]) -> list[str]:
-    """The table lines of one scene and method: every error case, every back end with an IMU."""
-    run, source, scene, method, seed = job
+def budget_lines(job: tuple[Path, str, str, str, int, int]) -> list[str]:
+    """The table lines of one scene and method: every error case, every back end with an IMU,
+    then the main job's IMU drawn with ``imu_seeds`` other seeds."""
+    run, source, scene, method, seed, imu_seeds = job
     config = EvaluationConfig()
     cfg = config.fusion_config
     estimates, drive, bounds, truth = stored_method(run, source, scene, method, config)
     steps = make_steps(estimates, drive.config.mounting.pose, cfg)
     dr_ate = evo_ape(run_backend(steps, "dead-reckoning", initial_pose=truth.poses[0], config=cfg)["online"], truth, align=True)
     lines = []
-    for label, errors in error_cases():
-        imu = _imu(drive, bounds[0], bounds[-1], config.imu_rate_hz, seed, scene, errors=errors)
+    cases = [(label, errors, seed) for label, errors in error_cases()]
+    cases += [(f"all, IMU seed {seed + i}", ImuErrors(), seed + i) for i in range(1, imu_seeds + 1)]
+    for label, errors, imu_seed in cases:
+        imu = _imu(drive, bounds[0], bounds[-1], config.imu_rate_hz, imu_seed, scene, errors=errors)
         # The back ends are told the main job's error magnitudes whatever the IMU has.
         imu = replace(imu, noise=ImuErrors().stated(imu.noise))
         cells = []
@@ -78,6 +83,10 @@ def main() -> None:
     p.add_argument("--rows", nargs="*", default=None, help="scene:method pairs (default: every checked row)")
     p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
     p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument(
+        "--imu-seeds", type=int, default=0,
+        help="also fuse with the main job's IMU drawn from this many other seeds (the spread of one drive's ratio)",
+    )
     args = p.parse_args()
     run = args.run.resolve()
     rows = json.loads((run / "results.json").read_text())
@@ -90,7 +99,10 @@ def main() -> None:
     lines = [
         "# IMU error budget",
         "",
-        f"`python evaluation/imu_error_budget.py {name}` (seed {seed}). SE(3)-aligned ATE over dead",
+        f"`python evaluation/imu_error_budget.py {name}"
+        + (f" --rows {' '.join(args.rows)}" if args.rows else "")
+        + (f" --imu-seeds {args.imu_seeds}" if args.imu_seeds else "")
+        + f"` (seed {seed}). SE(3)-aligned ATE over dead",
         "reckoning's with an IMU that has only the named calibration error (white noise and bias",
         "random walk always; the back ends' noise model states every error of the main job's IMU).",
         "",
@@ -98,7 +110,7 @@ def main() -> None:
         "|" + "---|" * (3 + len(cols)),
     ]
     jobs = [
-        (run, sources[r["scene"]], r["scene"], r["method"], seed)
+        (run, sources[r["scene"]], r["scene"], r["method"], seed, args.imu_seeds)
         for r in rows
         if r["fusion"] == "dead-reckoning"
         and (wanted is None or (r["scene"], r["method"]) in wanted)
@@ -110,7 +122,7 @@ def main() -> None:
     text = "\n".join(lines) + "\n"
     args.out.mkdir(parents=True, exist_ok=True)
     out = args.out / ("imu_error_budget.md" if run == STORED.resolve() else f"imu_error_budget_{run.name}.md")
-    out.write_text(text)
+    write_text_atomic(out, text)
     print(text)
     print(f"wrote {out}")
 
