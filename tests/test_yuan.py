@@ -461,3 +461,38 @@ def test_auto_window_prefers_a_phase_velocity_that_agreed_with_its_doppler_one(c
     assert YuanEstimator().process_frame(frame).diagnostics["window"] == "none"
     monkeypatch.setattr(YuanEstimator, "_estimate", fake("phase", 1e-2, 5e-2))
     assert YuanEstimator().process_frame(frame).diagnostics["window"] == "hann"
+
+
+def test_direction_rate_variance_ratio_recovers_the_growth():
+    """Residuals drawn with variance c_k + rho q_k give back rho within the grid's step and
+    the sampling error of 400 cells; homoscedastic residuals give 0 or a negligible rho."""
+    from radar_odom.egomotion.yuan import direction_rate_variance_ratio
+
+    rng = np.random.default_rng(3)
+    n = 400
+    base = rng.uniform(1.0, 2.0, n)
+    rates2 = rng.uniform(0.0, 6.0, n) ** 2
+    rho = 0.2
+    resid = rng.normal(0.0, np.sqrt(base + rho * rates2))
+    got = direction_rate_variance_ratio(resid, base, rates2, np.zeros(n))
+    assert 0.1 < got < 0.4  # grid step x1.58; sampling error of rho about 20 % at n = 400
+    flat = rng.normal(0.0, np.sqrt(base))
+    small = direction_rate_variance_ratio(flat, base, rates2, np.zeros(n))
+    assert small * np.median(rates2) < 0.1 * np.median(base)
+    assert direction_rate_variance_ratio(resid, base, np.zeros(n), np.zeros(n)) == 0.0
+
+
+def test_shared_rate_error_only_widens_the_covariance(case_a):
+    """The shared direction-rate term changes no estimate and adds a positive semi-definite
+    matrix to the velocity covariance; the rate weights move the estimate by less than its
+    standard deviation (case A: errors of 0.1-0.3 mm/s)."""
+    frame, motion = case_a[0]
+    shared = YuanEstimator().process_frame(frame)
+    alone = YuanEstimator(rate_error_shared=False).process_frame(frame)
+    plain = YuanEstimator(rate_weighting=False).process_frame(frame)
+    assert shared.valid and alone.valid and plain.valid
+    np.testing.assert_array_equal(shared.velocity_mps, alone.velocity_mps)
+    diff = shared.covariance[:3, :3] - alone.covariance[:3, :3]
+    assert np.linalg.eigvalsh(diff).min() >= -1e-12 * np.abs(alone.covariance[:3, :3]).max()
+    sigma = np.sqrt(np.diag(plain.covariance[:3, :3]))
+    assert np.all(np.abs(shared.velocity_mps - plain.velocity_mps) < 2 * sigma)

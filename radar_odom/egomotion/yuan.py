@@ -156,6 +156,10 @@ class _PhaseMotion:
     """(k,) the cells' fine ``u . v`` with the cycles of the last translation fit [m/s]."""
     velocity: NDArray[np.float64]
     rotation: _RotationFit
+    weights: NDArray[np.float64]
+    """(k,) the relative weights of the last translation fit (with its direction-rate term)."""
+    rate_std: NDArray[np.float64]
+    """(k,) each cell's direction-rate standard deviation in the weights' relative units."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -318,7 +322,8 @@ class YuanEstimator:
             # 5. Velocity covariance: the weighted fit's (never below its per-cell model), plus
             # the error common to all cells, plus the rotation term's uncertainty.
             v_cov, v_to_omega = self._velocity_covariance(
-                motion.vfit, _observed(gated.u_eff, basis_v), gated.arms, gated.weights
+                motion.vfit, _observed(gated.u_eff, basis_v), gated.arms, motion.weights,
+                motion.rate_std,
             )
             # 6. The frame-level Doppler gate: the phase velocity must agree with the Doppler one.
             result = self._frame_doppler_gate(gated, motion, v_cov, v_to_omega, cfg, dt, rng, basis_v, normal)
@@ -326,7 +331,7 @@ class YuanEstimator:
             # fit's residuals against the cells' noise model, and the share of cells it keeps.
             plane_check = None
             if plane is not None:
-                plane_check = self._plane_check(motion.vfit, gated.a_all[gated.keep], gated.weights, len(cells))
+                plane_check = self._plane_check(motion.vfit, gated.a_all[gated.keep], motion.weights, len(cells))
                 if plane_check.reason is not None:
                     raise EstimationError(plane_check.reason)
         except EstimationError as exc:
@@ -445,8 +450,9 @@ class YuanEstimator:
         omega_corr = np.zeros(3)
         for n_pass in range(2):
             # 4a. Translation (Eq. 26-27), the rotation term of omega_corr removed.
-            vfit, fine = self._phase_velocity(phase, fine, u_eff, arms, omega_corr, radar, sep,
-                                              wavelengths, weights, rng, basis_v, g.n_measured)
+            vfit, fine, fit_weights, rate_std = self._phase_velocity(phase, fine, u_eff, arms, omega_corr, radar, sep,
+                                                           wavelengths, weights, rng, basis_v, g.n_measured,
+                                                           g.ranges)
             velocity = _lift(vfit.x, basis_v)
             clock.lap("translation")
             if cfg.solver == "pattern-search":
@@ -470,13 +476,14 @@ class YuanEstimator:
             omega_corr = omega if claimed else np.zeros(3)
         # 4c. The correction used is no longer claimed: the translation without it.
         if not claimed and np.any(applied != 0):
-            vfit, fine = self._phase_velocity(phase, fine, u_eff, arms, np.zeros(3), radar, sep,
-                                              wavelengths, weights, rng, basis_v, g.n_measured)
+            vfit, fine, fit_weights, rate_std = self._phase_velocity(phase, fine, u_eff, arms, np.zeros(3), radar, sep,
+                                                           wavelengths, weights, rng, basis_v, g.n_measured,
+                                                           g.ranges)
             velocity = _lift(vfit.x, basis_v)
             if cfg.solver == "pattern-search":
                 velocity, _ = pattern_search_velocity(ratios, u_eff, radar, sep, coarse_fit.x, None, wavelengths)
         return _PhaseMotion(
-            vfit=vfit, fine=fine, velocity=velocity,
+            vfit=vfit, fine=fine, velocity=velocity, weights=fit_weights, rate_std=rate_std,
             rotation=_RotationFit(omega, omega_cov, omega_v, rot_inliers, claimed, claim_reason),
         )
 
@@ -548,7 +555,7 @@ class YuanEstimator:
         if plane is not None:
             # The plane assumption's error, for the fit whose velocity the frame reports.
             fitted, rows, w = (
-                (motion.vfit, g.a_all[g.keep], g.weights) if result.source == "phase" else (g.coarse_fit, g.a_all, None)
+                (motion.vfit, g.a_all[g.keep], motion.weights) if result.source == "phase" else (g.coarse_fit, g.a_all, None)
             )
             v_cov = v_cov + self._plane_assumption_covariance(fitted, rows, w, result.velocity, plane)
             omega, cov = _linear_covariance(
@@ -648,19 +655,30 @@ class YuanEstimator:
         u_eff: NDArray[np.float64], arms: NDArray[np.float64], omega: NDArray[np.float64],
         radar: RadarConfig, sep: int, wavelengths: NDArray[np.float64], weights: NDArray[np.float64],
         rng: np.random.Generator, basis: NDArray[np.float64] | None = None, n_measured: int | None = None,
-    ) -> tuple[RobustFit, NDArray[np.float64]]:
+        ranges: NDArray[np.float64] | None = None,
+    ) -> tuple[RobustFit, NDArray[np.float64], NDArray[np.float64]]:
         """Weighted robust fit of v to the cells' ``u . v`` with the rotation term of ``omega``
         removed (Eq. 26-27), the cycles re-resolved with a first fit; (fit, fine values). With
         ``basis`` (3, m) the fit is of the m components ``v = basis x`` (a linear array's plane);
         with ``n_measured`` (a linear array's cells with valid angles) the fit must keep at least
-        ``plane_min_inlier_fraction`` of them (see :meth:`_plane_check`)."""
+        ``plane_min_inlier_fraction`` of them (see :meth:`_plane_check`). With ``ranges`` and
+        ``rate_weighting`` the weights grow a direction-rate term estimated from the fit's
+        residuals and the fit is repeated with them (docs/method.md, Eq. (M72)); the weights
+        used are returned with the fit and the fine values."""
         cfg = self.config
         offset = arms @ omega  # b . omega
+        rate_std = np.zeros_like(weights)
         a = _observed(u_eff, basis)
         p = a.shape[1]
         vfit = self._fit(a[:, None, :], (fine - offset)[:, None], rng, p, 1.0, cfg.fine_threshold_mps, 64, weights)
         if cfg.ambiguity == "fit":  # re-resolve the cycles with the fine fit
             fine = resolve_ambiguity(phase, a @ vfit.x + offset, radar, sep, wavelengths)
+            vfit = self._fit(
+                a[:, None, :], (fine - offset)[:, None], rng, p, 1.0, cfg.fine_threshold_mps, 64, weights
+            )
+        if cfg.rate_weighting and ranges is not None and basis is None:  # planar arrays (docs/method.md 4.14)
+            rates2 = _direction_rates_squared(u_eff, ranges, _lift(vfit.x, basis))
+            weights, rate_std = rate_weights(weights, rates2, vfit, a)
             vfit = self._fit(
                 a[:, None, :], (fine - offset)[:, None], rng, p, 1.0, cfg.fine_threshold_mps, 64, weights
             )
@@ -672,11 +690,11 @@ class YuanEstimator:
             raise EstimationError(
                 f"only {np.count_nonzero(vfit.inliers)} cells agree on the velocity, fewer than {cfg.min_inliers}"
             )
-        return vfit, fine
+        return vfit, fine, weights, rate_std
 
     def _velocity_covariance(
         self, vfit: RobustFit, u_eff: NDArray[np.float64], arms: NDArray[np.float64],
-        weights: NDArray[np.float64],
+        weights: NDArray[np.float64], rate_std: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Velocity covariance of the weighted phase fit and ``J = dv / d omega`` of its rotation term.
 
@@ -684,7 +702,9 @@ class YuanEstimator:
         sigma^2 the inliers' weighted residual variance from ``n - 3`` degrees of freedom,
         scaled by :func:`_scale_factor` (``covariance_scale_quantile``: the t-distribution's
         ``nu / (nu - 2)`` by default, or an upper confidence bound), plus ``common_error^2 G 1 1^T G^T``
-        (G = (A^T W A)^-1 A^T W over the inliers). The rotation term removed from cell k is
+        (G = (A^T W A)^-1 A^T W over the inliers), plus, with ``rate_error_shared``, the cells'
+        direction-rate errors ``d_k = sigma rate_std_k`` as one shared error ``f(nu) G d d^T G^T``
+        (docs/method.md, Eq. (M73)). The rotation term removed from cell k is
         ``b_k . omega`` (about ``omega . (p_c x u_k) / 2``), so ``J = -G B`` with rows ``B_k = b_k``.
         """
         inl = vfit.inliers
@@ -695,6 +715,9 @@ class YuanEstimator:
         cov = vfit.covariance * _scale_factor(dof, self.config.covariance_scale_quantile)
         common = gain @ np.ones(a.shape[0])
         cov = cov + self.config.common_error_mps**2 * np.outer(common, common)
+        if rate_std is not None and self.config.rate_error_shared:
+            shared = gain @ (vfit.sigma * rate_std[inl])
+            cov = cov + _scale_factor(dof, self.config.covariance_scale_quantile) * np.outer(shared, shared)
         return cov, -gain @ arms[inl]
 
     def _doppler_covariance(self, fit: RobustFit, u_eff: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -984,6 +1007,84 @@ def _linear_covariance(
         cov[3:, 3:] = UNOBSERVED_VARIANCE * np.eye(3)
     cov[:3, :3] += UNOBSERVED_VARIANCE * np.outer(n, n)
     return omega, cov
+
+
+def _direction_rates_squared(
+    u_eff: NDArray[np.float64], ranges_m: NDArray[np.float64], velocity: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """(k,) squared direction rate ``|v - (u . v) u|^2 / R^2`` of each cell [(rad/s)^2]."""
+    u = u_eff / np.linalg.norm(u_eff, axis=1, keepdims=True)
+    perp = velocity[None, :] - (u @ velocity)[:, None] * u
+    return np.sum(perp**2, axis=1) / np.maximum(ranges_m, 1e-6) ** 2
+
+
+_RATIO_GRID = np.concatenate([[0.0], np.logspace(-3, 3, 31)])
+"""Grid of ``rho * median(rate^2) / median(base)`` searched by :func:`direction_rate_variance_ratio`."""
+
+
+def direction_rate_variance_ratio(
+    residuals: NDArray[np.float64], base_variance: NDArray[np.float64], rates2: NDArray[np.float64],
+    leverage: NDArray[np.float64],
+) -> float:
+    """Growth ``rho`` of a cell's variance with its squared direction rate, from residuals.
+
+    The cells' variances are modelled as ``s^2 (c_k + rho q_k)`` (docs/method.md, Eq. (M72)):
+    ``c_k`` the thermal-plus-floor part in the weights' relative units, ``q_k`` the squared
+    direction rate, ``s^2`` a common scale. ``rho`` maximises the profile likelihood of the
+    inliers' residuals ``r_k`` (the scale at its optimum for each ``rho``), each squared
+    residual divided by ``1 - h_k`` (the share of its own variance a least-squares fit leaves
+    in it) so that the cells that decide the fit (high leverage) are not taken as precise
+    because the fit passes close to them:
+
+        rho = argmin  sum_k log(c_k + rho q_k) + n log(mean_k r_k^2 / ((1 - h_k)(c_k + rho q_k)))
+
+    over 0 and 31 log-spaced values (a factor 1e-3 to 1e3 of the ratio of the medians).
+
+    Parameters
+    ----------
+    residuals : (n,) array
+        Residuals of the inliers of a weighted fit.
+    base_variance : (n,) array
+        Their relative variances without the rate term (1 / weight), positive.
+    rates2 : (n,) array
+        Their squared direction rates [(rad/s)^2].
+    leverage : (n,) array
+        Diagonal of the weighted fit's hat matrix, in [0, 1).
+
+    Returns
+    -------
+    float
+        ``rho`` in relative-variance units per (rad/s)^2 (0 when the residuals do not grow with
+        the rate, or when every cell's rate is 0).
+    """
+    q_med = float(np.median(rates2))
+    if residuals.size < 8 or not q_med > 0:
+        return 0.0
+    r2 = residuals**2 / np.clip(1.0 - leverage, 0.05, 1.0)
+    rhos = _RATIO_GRID * float(np.median(base_variance)) / q_med
+    var = base_variance[None, :] + rhos[:, None] * rates2[None, :]  # (g, n)
+    nll = np.sum(np.log(var), axis=1) + residuals.size * np.log(np.mean(r2[None, :] / var, axis=1) + 1e-300)
+    return float(rhos[int(np.argmin(nll))])
+
+
+def rate_weights(
+    weights: NDArray[np.float64], rates2: NDArray[np.float64], fit: RobustFit, a: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Relative weights ``1 / (c_k + rho q_k)`` (k,) with ``rho`` from ``fit``'s inliers
+    (:func:`direction_rate_variance_ratio`), rescaled to at most 1 (``c_k = 1 / weights``), and
+    each cell's direction-rate standard deviation in the same relative units (k,): times the
+    refitted residual scale sigma, ``sqrt(rho q_k)`` in m/s (zeros when ``rho`` is 0)."""
+    inl = fit.inliers
+    base = 1.0 / weights
+    resid = fit.residuals[inl]
+    a_in, w_in = a[inl], weights[inl]
+    leverage = w_in * np.einsum("ij,jk,ik->i", a_in, np.linalg.inv(fit.normal_matrix), a_in)
+    rho = direction_rate_variance_ratio(resid, base[inl], rates2[inl], leverage)
+    if rho == 0.0:
+        return weights, np.zeros_like(weights)
+    new = 1.0 / (base + rho * rates2)
+    top = float(new.max())
+    return new / top, np.sqrt(rho * rates2 * top)
 
 
 def _with_disagreement(chosen: EgoMotion, other: EgoMotion) -> EgoMotion:

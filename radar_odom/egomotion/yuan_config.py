@@ -160,6 +160,18 @@ class YuanConfig:
     cell's SNR it sets the cell's relative weight (modelling errors dominate at 20 dB, so a
     floor well above the thermal part keeps strong cells, often several scatterers, from
     dominating)."""
+    rate_weighting: bool = True
+    """Weight the cells' ``u . v`` by a variance that grows with the square of each cell's
+    direction rate ``|v_perp| / R`` (its scatterers cross the beam during the chirp groups;
+    near cells seen side-on carry errors several times the far ones'); the growth is
+    estimated on each frame from the phase fit's own residuals (profile likelihood,
+    :func:`~radar_odom.egomotion.yuan.direction_rate_variance_ratio`, docs/method.md
+    section 4.14); planar arrays only. False: the thermal-plus-floor weights alone."""
+    rate_error_shared: bool = True
+    """The direction-rate part of the cells' errors (``rate_weighting``) is taken as shared by
+    the cells of a frame (same sign: the cells of one near object sweep the same way), so it
+    also enters the velocity covariance as one fully correlated term (docs/method.md, Eq. (M73));
+    False: as independent per cell only."""
     common_error_mps: float = 2e-3
     """Error shared by every cell's ``u . v`` (calibration, timing, a common bias of the
     synthetic targets) [m/s]: it does not average out over cells and enters the velocity
