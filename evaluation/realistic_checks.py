@@ -4,6 +4,7 @@
     python evaluation/realistic_checks.py covariance
     python evaluation/realistic_checks.py calibration RUN_DIR
     python evaluation/realistic_checks.py consistency [--frames 100:400:10] [--seed 0] [--trials 12]
+    python evaluation/realistic_checks.py rates [--frames 0:300:6] [--seed 0]
 
 ``gates``: `yuan` (and `yuan-pattern-search`) with and without the frame gates
 (``max_doppler_disagreement``, ``max_rate_radps``) on case A trials 0-29 and case B at 60 %
@@ -18,6 +19,12 @@ seed ``--seed``) and on case A trials 0 to ``--trials - 1`` (Monte Carlo seed ``
 3-dof velocity NEES (3 when consistent), share of frames above chi^2(3)'s 99 % point 11.34,
 share of frames that claim their rotation, RMS rotation-rate error on those, and APE vx, vy,
 vz with `kellner`'s on the same scene frames.
+
+``rates``: `yuan` on the frames ``--frames`` of sequence_105 (when
+``RADARSCENES_DIR`` is set), scene1 and scene2: the velocity inliers' residuals at the true
+velocity by range band (Hann window), how many frames' near cells share one sign, and the velocity NEES
+with the direction-rate weights and their shared term, with the weights alone, and with
+neither (docs/method.md, Eqs. (M72), (M73)).
 
 Writes ``evaluation/results/realistic_checks_<part>.md`` and prints the same text.
 """
@@ -206,6 +213,80 @@ def consistency(frames: range, seed: int, trials: int) -> list[str]:
     return lines
 
 
+def _rate_cells(frame, result, estimator) -> tuple[np.ndarray, np.ndarray]:
+    """Ranges [m] and residuals at the true velocity [m/s] of a `yuan` result's velocity inliers."""
+    from radar_odom.egomotion.cells import measure_cells
+
+    cfg = estimator.config
+    cells = measure_cells(frame, cfg.cells, cfg.groups(frame.radar.n_chirps), cfg.group_length)
+    where = {(m, n): j for j, (m, n) in enumerate(zip(cells.range_bins, cells.doppler_bins))}
+    kept = estimator.last_cells
+    idx = np.array([where[(m, n)] for m, n in zip(kept.range_bins, kept.doppler_bins)])[kept.velocity_inliers]
+    truth = frame.truth.velocity_mps
+    residual = kept.fine_mps[kept.velocity_inliers] - cells.effective_directions[idx] @ truth
+    return cells.ranges_m[idx], residual
+
+
+def rates(frames: range, seed: int) -> list[str]:
+    """Cells' residuals at the true velocity by range, and the velocity NEES with and without
+    the direction-rate weights and their shared term (docs/method.md, Eqs. (M72), (M73))."""
+    import os
+
+    from _scenes import scene_source
+
+    from radar_odom.egomotion.yuan import YuanEstimator
+    from radar_odom.metrics import fraction_above, velocity_nees, velocity_nees_values
+    from radar_odom.scenes import DriveConfig, open_drive
+
+    scenes = ["scene1", "scene2"]
+    if os.environ.get("RADARSCENES_DIR"):
+        scenes.insert(0, scene_source("sequence_105"))
+    variants = {
+        "rate weights, shared": {},
+        "rate weights only": {"rate_error_shared": False},
+        "weights of (M40)": {"rate_weighting": False, "rate_error_shared": False},
+    }
+    bands = ((0, 5), (5, 8), (8, 12), (12, 20), (20, 1000))
+    lines = [
+        f"`yuan` on frames {frames.start}:{frames.stop}:{frames.step} (noise seed {seed}). Residual: a velocity "
+        "inlier's fine u . v minus a_k . v_true (Hann window, weights of (M40)). NEES: the default window "
+        "choice. Shared sign: frames "
+        "whose cells nearer than 8 m (at least 3) have a mean residual beyond twice its standard error.",
+        "",
+        "| scene | cells nearer than 5 m / 5-8 / 8-12 / 12-20 / beyond 20 m: residual rms [mm/s] | shared sign "
+        "| " + " | ".join(f"NEES, > 11.34: {v}" for v in variants) + " |",
+        "|---|---|---:|" + "---|" * len(variants),
+    ]
+    for scene in scenes:
+        drive = open_drive(scene, DriveConfig(seed=seed))
+        data = [drive.frame(k) for k in frames]
+        truth = np.array([_truth(f) for f in data])
+        ranges, residuals, shared, n_near = [], [], 0, 0
+        base = YuanEstimator(window="hann", rate_weighting=False, rate_error_shared=False)
+        cells_row = []
+        for f in data:
+            if not base.process_frame(f).valid:
+                continue
+            r, e = _rate_cells(f, None, base)
+            ranges.append(r)
+            residuals.append(e)
+            near = e[r < 8]
+            if near.size >= 3:
+                n_near += 1
+                shared += abs(near.mean()) > 2 * near.std(ddof=1) / np.sqrt(near.size)
+        r, e = np.concatenate(ranges), np.concatenate(residuals)
+        for lo, hi in bands:
+            m = (r >= lo) & (r < hi)
+            cells_row.append(f"{np.sqrt(np.mean(e[m] ** 2)) * 1e3:.2f} ({np.count_nonzero(m)})" if m.any() else "-")
+        row = [Path(str(scene)).name, " / ".join(cells_row), f"{shared} of {n_near}"]
+        for opts in variants.values():
+            results = [YuanEstimator(**opts).process_frame(f) for f in data]
+            values = velocity_nees_values(results, truth)
+            row.append(f"{velocity_nees(results, truth):.2f}, {fraction_above(values):.2f}")
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
 def _frame_range(text: str) -> range:
     try:
         start, stop, step = (int(x) for x in text.split(":"))
@@ -216,10 +297,12 @@ def _frame_range(text: str) -> range:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("part", choices=("gates", "covariance", "calibration", "consistency"))
+    p.add_argument("part", choices=("gates", "covariance", "calibration", "consistency", "rates"))
     p.add_argument("run", nargs="?", type=Path, help="output folder of radar-odom evaluate (calibration)")
-    p.add_argument("--frames", type=_frame_range, default=range(100, 400, 10), help="consistency: start:stop:step")
-    p.add_argument("--seed", type=int, default=0, help="consistency: noise seed of the scenes and case A")
+    p.add_argument(
+        "--frames", type=_frame_range, default=range(100, 400, 10), help="consistency, rates: start:stop:step"
+    )
+    p.add_argument("--seed", type=int, default=0, help="consistency, rates: noise seed of the scenes (and case A)")
     p.add_argument("--trials", type=int, default=12, help="consistency: case A trials")
     args = p.parse_args()
     if args.part == "calibration":
@@ -235,6 +318,13 @@ def main() -> int:
             f"--seed {args.seed} --trials {args.trials}`",
             "",
         ] + consistency(args.frames, args.seed, args.trials)
+    elif args.part == "rates":
+        f = args.frames
+        lines = [
+            f"`python evaluation/realistic_checks.py rates --frames {f.start}:{f.stop}:{f.step} --seed {args.seed}`"
+            + (" (RADARSCENES_DIR set)" if __import__("os").environ.get("RADARSCENES_DIR") else ""),
+            "",
+        ] + rates(args.frames, args.seed)
     else:
         lines = [f"`python evaluation/realistic_checks.py {args.part}`", ""] + globals()[args.part]()
     write_result(f"realistic_checks_{args.part}.md", "\n".join(lines) + "\n")

@@ -267,6 +267,11 @@ class TrialRow:
     """Wall time of ``process_frame`` [s] (the only field that is not reproducible)."""
     reason: str = ""
     """Why the estimate is invalid (empty when valid)."""
+    nees_velocity: float = math.nan
+    """NEES of the velocity block alone (3 when consistent); NaN when invalid."""
+    nees_rotation: float = math.nan
+    """NEES of the rotation block (3 when consistent); NaN when the rotation is not claimed
+    (its variance at least :data:`NOT_ESTIMATED_VARIANCE`) or the estimate is invalid."""
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict; NaN becomes None."""
@@ -282,8 +287,13 @@ class TrialRow:
             "nees": _finite_or_none(self.nees),
             "time_s": self.time_s,
             "reason": self.reason,
+            "nees_velocity": _finite_or_none(self.nees_velocity),
+            "nees_rotation": _finite_or_none(self.nees_rotation),
         }
 
+
+CHI2_3_99 = 11.344866730144373
+"""chi-square(3)'s 99 % point: a consistent 3-dof NEES exceeds it on 1 % of the trials."""
 
 NOT_ESTIMATED_VARIANCE = 1e5
 """A component whose variance is at least this [SI units squared] is not estimated."""
@@ -345,8 +355,10 @@ def run_trial(spec: TrialSpec) -> tuple[TrialRow, ...]:
             observed = np.diag(result.covariance) < NOT_ESTIMATED_VARIANCE
             error[~observed] = np.nan
             nees = _nees(error[observed], result.covariance[np.ix_(observed, observed)])
+            nees_v = _nees(error[:3], result.covariance[:3, :3]) if observed[:3].all() else math.nan
+            nees_w = _nees(error[3:], result.covariance[3:, 3:]) if observed[3:].all() else math.nan
         else:
-            error, nees = np.full(6, np.nan), math.nan
+            error, nees, nees_v, nees_w = np.full(6, np.nan), math.nan, math.nan, math.nan
         rows.append(
             TrialRow(
                 point.label,
@@ -360,6 +372,8 @@ def run_trial(spec: TrialSpec) -> tuple[TrialRow, ...]:
                 nees,
                 elapsed,
                 reason,
+                nees_v,
+                nees_w,
             )
         )
     return tuple(rows)
@@ -435,6 +449,14 @@ class MethodSummary:
     """Median NEES over the same trials."""
     time_median_s: float
     """Median estimation time over all trials [s]."""
+    nees_velocity_mean: float = math.nan
+    """Mean NEES of the velocity block over valid trials (3 when consistent)."""
+    velocity_nees_above_99: float = math.nan
+    """Share of those trials above chi-square(3)'s 99 % point (0.01 when consistent)."""
+    nees_rotation_mean: float = math.nan
+    """Mean NEES of the rotation block over the trials that claim it (NaN: none does)."""
+    rotation_claimed_fraction: float = math.nan
+    """Share of the valid trials that claim their rotation."""
 
     def to_json(self) -> dict[str, Any]:
         """``{"vx": {"mean_abs", "var", "rmse", "median_abs"}, ..., "n_valid", ...}``; NaN -> None."""
@@ -448,6 +470,10 @@ class MethodSummary:
             nees_mean=_finite_or_none(self.nees_mean),
             nees_median=_finite_or_none(self.nees_median),
             time_median_s=_finite_or_none(self.time_median_s),
+            nees_velocity_mean=_finite_or_none(self.nees_velocity_mean),
+            velocity_nees_above_99=_finite_or_none(self.velocity_nees_above_99),
+            nees_rotation_mean=_finite_or_none(self.nees_rotation_mean),
+            rotation_claimed_fraction=_finite_or_none(self.rotation_claimed_fraction),
         )
         return out
 
@@ -481,6 +507,9 @@ def _summary_from_json(data: Mapping[str, Any]) -> MethodSummary:
         int(data["n_valid"]),
         int(data["n_invalid"]),
         *(_nan_if_none(data[k]) for k in ("nees_mean", "nees_median", "time_median_s")),
+        *(_nan_if_none(data.get(k)) for k in (
+            "nees_velocity_mean", "velocity_nees_above_99", "nees_rotation_mean", "rotation_claimed_fraction"
+        )),
     )
 
 
@@ -498,6 +527,8 @@ def _row_from_json(data: Mapping[str, Any]) -> TrialRow:
         _nan_if_none(data["nees"]),
         float(data["time_s"]),
         data.get("reason", ""),
+        _nan_if_none(data.get("nees_velocity")),
+        _nan_if_none(data.get("nees_rotation")),
     )
 
 
@@ -533,6 +564,10 @@ def summarize(rows: Sequence[TrialRow]) -> MethodSummary:
     nees = np.array([r.nees for r in valid], dtype=np.float64)
     nees = nees[np.isfinite(nees)]
     times = np.array([r.time_s for r in rows], dtype=np.float64)
+    nees_v = np.array([r.nees_velocity for r in valid], dtype=np.float64)
+    nees_v = nees_v[np.isfinite(nees_v)]
+    nees_w = np.array([r.nees_rotation for r in valid], dtype=np.float64)
+    claimed = np.isfinite(nees_w)
     return MethodSummary(
         axes,
         len(valid),
@@ -540,6 +575,10 @@ def summarize(rows: Sequence[TrialRow]) -> MethodSummary:
         float(np.mean(nees)) if nees.size else math.nan,
         _median(nees),
         _median(times),
+        float(np.mean(nees_v)) if nees_v.size else math.nan,
+        float(np.mean(nees_v > CHI2_3_99)) if nees_v.size else math.nan,
+        float(np.mean(nees_w[claimed])) if claimed.any() else math.nan,
+        float(np.mean(claimed)) if valid else math.nan,
     )
 
 
@@ -1019,6 +1058,12 @@ def format_table(result: MonteCarloResult) -> str:
             f"{summary[m].n_valid} / {summary[m].n_invalid}" for m in result.methods) + " |")
         lines.append("| NEES mean (consistent: number of estimated components, 6 or 3) | " + " | ".join(
             _fmt(summary[m].nees_mean, 2) for m in result.methods) + " |")
+        lines.append("| velocity NEES mean (3 when consistent); share > 11.34 (1 %) | " + " | ".join(
+            f"{_fmt(summary[m].nees_velocity_mean, 2)}; {_fmt(summary[m].velocity_nees_above_99, 2)}"
+            for m in result.methods) + " |")
+        lines.append("| rotation claimed (share of valid); its NEES mean (3) | " + " | ".join(
+            f"{_fmt(summary[m].rotation_claimed_fraction, 2)}; {_fmt(summary[m].nees_rotation_mean, 2)}"
+            for m in result.methods) + " |")
         lines.append("| median estimation time [s] | " + " | ".join(
             _fmt(summary[m].time_median_s, 3) for m in result.methods) + " |")
         lines.append("")
@@ -1045,6 +1090,17 @@ def format_table(result: MonteCarloResult) -> str:
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
         lines.append("Cells: mean absolute error over the valid trials; 'valid': valid / all trials.")
+        lines.append("")
+        lines.append("Consistency: velocity NEES mean (3 when consistent); share above 11.34 (1 %); share of the "
+                     "valid trials that claim the rotation; its NEES mean (3).")
+        lines.append("")
+        lines.append("| " + (definition.sweep_label or "point") + " | " + " | ".join(result.methods) + " |")
+        lines.append("|---|" + "---|" * len(result.methods))
+        for p in result.points:
+            lines.append(f"| {p.label} | " + " | ".join(
+                f"{_fmt(p.methods[m].nees_velocity_mean, 2)}; {_fmt(p.methods[m].velocity_nees_above_99, 2)}; "
+                f"{_fmt(p.methods[m].rotation_claimed_fraction, 2)}; {_fmt(p.methods[m].nees_rotation_mean, 2)}"
+                for m in result.methods) + " |")
     return "\n".join(lines) + "\n"
 
 

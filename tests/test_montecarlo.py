@@ -267,3 +267,21 @@ def test_write_outputs_needs_an_existing_parent(case_a_serial, tmp_path):
 def test_result_is_frozen(case_a_serial):
     with pytest.raises(dataclasses.FrozenInstanceError):
         case_a_serial.trials = 4
+
+
+def test_summary_consistency_fields_by_hand():
+    """Velocity NEES mean and its share above chi2(3)'s 99 % point over valid rows; the rotation
+    NEES over the rows that claim it, and the share that do."""
+    import math
+
+    from radar_odom.montecarlo import TrialRow, summarize
+
+    def row(valid, nv, nw):
+        err = tuple([0.001] * 6) if valid else tuple([math.nan] * 6)
+        return TrialRow("p", 0, 0, "yuan", valid, 10, tuple([0.0] * 6), err, 1.0, 0.1, "", nv, nw)
+
+    s = summarize([row(True, 1.0, 2.0), row(True, 2.0, math.nan), row(True, 30.0, 4.0), row(False, math.nan, math.nan)])
+    assert s.nees_velocity_mean == pytest.approx(11.0)
+    assert s.velocity_nees_above_99 == pytest.approx(1 / 3)
+    assert s.nees_rotation_mean == pytest.approx(3.0)
+    assert s.rotation_claimed_fraction == pytest.approx(2 / 3)
