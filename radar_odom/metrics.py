@@ -336,7 +336,7 @@ CHI2_3DOF_99 = 11.345
 of frames."""
 
 
-def _claims_rotation(estimate: EgoMotion) -> bool:
+def claims_rotation(estimate: EgoMotion) -> bool:
     """Whether an estimate claims its rotation: ``diagnostics["rotation_claimed"]`` when the
     estimator says so, else every rotation variance finite and below 1 (rad/s)^2."""
     if not estimate.valid:
@@ -348,7 +348,7 @@ def _claims_rotation(estimate: EgoMotion) -> bool:
     return bool(np.all(np.isfinite(var)) and np.all(var < 1.0))
 
 
-def _block_nees(estimate: EgoMotion, truth: NDArray[np.float64], block: slice) -> float:
+def block_nees(estimate: EgoMotion, truth: NDArray[np.float64], block: slice) -> float:
     """``e^T C^-1 e`` of one 3-dof block (NaN when its covariance is unusable)."""
     e = estimate.twist[block] - truth[block]
     cov = estimate.covariance[block, block]
@@ -393,7 +393,7 @@ def velocity_nees_values(estimates: Sequence[EgoMotion], truth_twists: ArrayLike
     """
     truth = _truth_rows("velocity_nees_values", estimates, truth_twists)
     return np.array(
-        [_block_nees(e, t, slice(0, 3)) if e.valid else math.nan for e, t in zip(estimates, truth)], dtype=np.float64
+        [block_nees(e, t, slice(0, 3)) if e.valid else math.nan for e, t in zip(estimates, truth)], dtype=np.float64
     )
 
 
@@ -435,7 +435,7 @@ def rotation_nees(estimates: Sequence[EgoMotion], truth_twists: ArrayLike) -> fl
         frame claims its rotation.
     """
     truth = _truth_rows("rotation_nees", estimates, truth_twists)
-    values = [_block_nees(e, t, slice(3, 6)) for e, t in zip(estimates, truth) if _claims_rotation(e)]
+    values = [block_nees(e, t, slice(3, 6)) for e, t in zip(estimates, truth) if claims_rotation(e)]
     values = [v for v in values if math.isfinite(v)]
     return float(np.mean(values)) if values else None
 
@@ -453,7 +453,7 @@ def rotation_claim_fraction(estimates: Sequence[EgoMotion]) -> float:
         Claiming frames over valid frames; NaN when no frame is valid.
     """
     valid = [e for e in estimates if e.valid]
-    return float(np.mean([_claims_rotation(e) for e in valid])) if valid else math.nan
+    return float(np.mean([claims_rotation(e) for e in valid])) if valid else math.nan
 
 
 def claimed_rotation_rmse(estimates: Sequence[EgoMotion], truth_twists: ArrayLike) -> NDArray[np.float64] | None:
@@ -470,7 +470,7 @@ def claimed_rotation_rmse(estimates: Sequence[EgoMotion], truth_twists: ArrayLik
     (3,) array or None
     """
     truth = _truth_rows("claimed_rotation_rmse", estimates, truth_twists)
-    err = [e.angular_velocity_radps - t[3:] for e, t in zip(estimates, truth) if _claims_rotation(e)]
+    err = [e.angular_velocity_radps - t[3:] for e, t in zip(estimates, truth) if claims_rotation(e)]
     return np.sqrt(np.mean(np.square(err), axis=0)) if err else None
 
 

@@ -40,6 +40,7 @@ from radar_odom.egomotion.base import AXES, make_estimator
 from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.executor import Executor, LocalExecutor, worker_count
 from radar_odom.frame import Frame
+from radar_odom.metrics import block_nees, claims_rotation
 from radar_odom.motion import ConstantTwistMotion
 from radar_odom.radar import RadarConfig
 from radar_odom.scene import draw_case_a
@@ -270,8 +271,8 @@ class TrialRow:
     nees_velocity: float = math.nan
     """NEES of the velocity block alone (3 when consistent); NaN when invalid."""
     nees_rotation: float = math.nan
-    """NEES of the rotation block (3 when consistent); NaN when the rotation is not claimed
-    (its variance at least :data:`NOT_ESTIMATED_VARIANCE`) or the estimate is invalid."""
+    """NEES of the rotation block (3 when consistent); NaN when the estimate does not claim its
+    rotation (as :func:`radar_odom.metrics.rotation_nees` decides) or is invalid."""
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict; NaN becomes None."""
@@ -355,8 +356,10 @@ def run_trial(spec: TrialSpec) -> tuple[TrialRow, ...]:
             observed = np.diag(result.covariance) < NOT_ESTIMATED_VARIANCE
             error[~observed] = np.nan
             nees = _nees(error[observed], result.covariance[np.ix_(observed, observed)])
-            nees_v = _nees(error[:3], result.covariance[:3, :3]) if observed[:3].all() else math.nan
-            nees_w = _nees(error[3:], result.covariance[3:, 3:]) if observed[3:].all() else math.nan
+            # As the evaluation's rows (radar_odom.metrics): the rotation block only when the
+            # estimate claims it.
+            nees_v = block_nees(result, truth, slice(0, 3))
+            nees_w = block_nees(result, truth, slice(3, 6)) if claims_rotation(result) else math.nan
         else:
             error, nees, nees_v, nees_w = np.full(6, np.nan), math.nan, math.nan, math.nan
         rows.append(

@@ -464,35 +464,62 @@ def test_auto_window_prefers_a_phase_velocity_that_agreed_with_its_doppler_one(c
 
 
 def test_direction_rate_variance_ratio_recovers_the_growth():
-    """Residuals drawn with variance c_k + rho q_k give back rho within the grid's step and
-    the sampling error of 400 cells; homoscedastic residuals give 0 or a negligible rho."""
+    """Residuals drawn with variance c_k + rho q_k give back rho within the sampling error of
+    400 cells (about 20 %); no growth is found where every rate is 0."""
     from radar_odom.egomotion.yuan import direction_rate_variance_ratio
 
     rng = np.random.default_rng(3)
     n = 400
     base = rng.uniform(1.0, 2.0, n)
     rates2 = rng.uniform(0.0, 6.0, n) ** 2
-    rho = 0.2
-    resid = rng.normal(0.0, np.sqrt(base + rho * rates2))
-    got = direction_rate_variance_ratio(resid, base, rates2, np.zeros(n))
-    assert 0.1 < got < 0.4  # grid step x1.58; sampling error of rho about 20 % at n = 400
-    flat = rng.normal(0.0, np.sqrt(base))
-    small = direction_rate_variance_ratio(flat, base, rates2, np.zeros(n))
-    assert small * np.median(rates2) < 0.1 * np.median(base)
+    for rho in (0.05, 0.2, 1.0):
+        resid = rng.normal(0.0, np.sqrt(base + rho * rates2))
+        got = direction_rate_variance_ratio(resid, base, rates2, np.zeros(n))
+        assert 0.6 * rho < got < 1.6 * rho, (rho, got)
     assert direction_rate_variance_ratio(resid, base, np.zeros(n), np.zeros(n)) == 0.0
 
 
-def test_shared_rate_error_only_widens_the_covariance(case_a):
-    """The shared direction-rate term changes no estimate and adds a positive semi-definite
-    matrix to the velocity covariance; the rate weights move the estimate by less than its
-    standard deviation (case A: errors of 0.1-0.3 mm/s)."""
-    frame, motion = case_a[0]
-    shared = YuanEstimator().process_frame(frame)
-    alone = YuanEstimator(rate_error_shared=False).process_frame(frame)
-    plain = YuanEstimator(rate_weighting=False).process_frame(frame)
-    assert shared.valid and alone.valid and plain.valid
-    np.testing.assert_array_equal(shared.velocity_mps, alone.velocity_mps)
-    diff = shared.covariance[:3, :3] - alone.covariance[:3, :3]
-    assert np.linalg.eigvalsh(diff).min() >= -1e-12 * np.abs(alone.covariance[:3, :3]).max()
-    sigma = np.sqrt(np.diag(plain.covariance[:3, :3]))
-    assert np.all(np.abs(shared.velocity_mps - plain.velocity_mps) < 2 * sigma)
+def test_direction_rate_variance_ratio_rarely_finds_growth_that_is_not_there():
+    """Constant variances: a rho > 0 passes the likelihood-ratio test on about 5 % of frames of
+    60 cells (binomial bound over 300 frames: at most 10 %), with skewed rates too."""
+    from radar_odom.egomotion.yuan import direction_rate_variance_ratio
+
+    rng = np.random.default_rng(11)
+    found = 0
+    for _ in range(300):
+        base = rng.uniform(1.0, 2.0, 60)
+        rates2 = rng.exponential(1.0, 60) ** 3  # most rates small, a few large
+        found += direction_rate_variance_ratio(rng.normal(0.0, np.sqrt(base)), base, rates2, np.zeros(60)) > 0
+    assert found <= 30, found
+
+
+def test_rate_weights_units_and_the_shared_term():
+    """On a weighted fit of cells whose variances grow with the rate, ``sigma * rate_std`` is
+    the rate part's standard deviation in m/s, high-rate cells weigh less, and the shared term
+    of the velocity covariance adds f(nu) G d d^T G^T exactly."""
+    from radar_odom.egomotion.robust import plain_linear_fit
+    from radar_odom.egomotion.yuan import _scale_factor, rate_weights
+
+    rng = np.random.default_rng(5)
+    n = 300
+    a = rng.normal(size=(n, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    rates2 = rng.uniform(0.0, 5.0, n) ** 2
+    floor, rho = 1e-3, 0.1  # m/s, and (relative) per (rad/s)^2
+    std = floor * np.sqrt(1.0 + rho * rates2)
+    v = np.array([1.0, -2.0, 0.5])
+    y = a @ v + rng.normal(0.0, std)
+    w0 = np.ones(n)
+    fit = plain_linear_fit(a[:, None, :], y[:, None], dof_per_cell=1.0, weights=w0)
+    w, rate_std = rate_weights(w0, rates2, fit, a)
+    assert np.argmin(w) == np.argmax(rates2) and w.max() == pytest.approx(1.0)
+    refit = plain_linear_fit(a[:, None, :], y[:, None], dof_per_cell=1.0, weights=w)
+    rate_mps = refit.sigma * rate_std
+    np.testing.assert_allclose(rate_mps[rates2 > 4], floor * np.sqrt(rho * rates2[rates2 > 4]), rtol=0.35)
+    est = YuanEstimator()
+    with_shared, _ = est._velocity_covariance(refit, a, np.zeros((n, 3)), w, rate_std)
+    alone, _ = YuanEstimator(rate_error_shared=False)._velocity_covariance(refit, a, np.zeros((n, 3)), w, rate_std)
+    gain = np.linalg.inv(refit.normal_matrix) @ (a * w[:, None]).T
+    d = gain @ rate_mps
+    np.testing.assert_allclose(with_shared - alone, _scale_factor(n - 3, None) * np.outer(d, d), rtol=1e-9, atol=1e-18)
+    assert np.linalg.norm(d) > 1e-5  # not negligible: about 0.1 of the fit's own standard deviation here

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import minimize_scalar
 
 from radar_odom.dsp.angles import LinearArrayPlane, linear_array_plane
 from radar_odom.egomotion.base import UNOBSERVED_VARIANCE, EgoMotion, build_config, register_estimator
@@ -676,7 +677,7 @@ class YuanEstimator:
             vfit = self._fit(
                 a[:, None, :], (fine - offset)[:, None], rng, p, 1.0, cfg.fine_threshold_mps, 64, weights
             )
-        if cfg.rate_weighting and ranges is not None and basis is None:  # planar arrays (docs/method.md 4.14)
+        if cfg.rate_weighting and ranges is not None and basis is None and cfg.solver == "fast":  # 4.14
             rates2 = _direction_rates_squared(u_eff, ranges, _lift(vfit.x, basis))
             weights, rate_std = rate_weights(weights, rates2, vfit, a)
             vfit = self._fit(
@@ -1018,8 +1019,10 @@ def _direction_rates_squared(
     return np.sum(perp**2, axis=1) / np.maximum(ranges_m, 1e-6) ** 2
 
 
-_RATIO_GRID = np.concatenate([[0.0], np.logspace(-3, 3, 31)])
-"""Grid of ``rho * median(rate^2) / median(base)`` searched by :func:`direction_rate_variance_ratio`."""
+_RATE_LR_THRESHOLD = 2.71
+"""Twice the log-likelihood gain a growth rho > 0 must bring over rho = 0 to be used: the 95 %
+point of the boundary mixture ``(chi2(0) + chi2(1)) / 2`` (with constant variances, a rho > 0
+is then chosen on about 5 % of frames)."""
 
 
 def direction_rate_variance_ratio(
@@ -1038,7 +1041,10 @@ def direction_rate_variance_ratio(
 
         rho = argmin  sum_k log(c_k + rho q_k) + n log(mean_k r_k^2 / ((1 - h_k)(c_k + rho q_k)))
 
-    over 0 and 31 log-spaced values (a factor 1e-3 to 1e3 of the ratio of the medians).
+    over rho >= 0 (a bounded search in log rho over eight decades around the rho at which the
+    rate part equals the base part on average); a rho > 0 is kept only when it raises twice the
+    log-likelihood by more than 2.71 over rho = 0 (the boundary mixture's 95 % point), so that
+    cells with constant variances keep their weights on about 19 frames in 20.
 
     Parameters
     ----------
@@ -1055,16 +1061,21 @@ def direction_rate_variance_ratio(
     -------
     float
         ``rho`` in relative-variance units per (rad/s)^2 (0 when the residuals do not grow with
-        the rate, or when every cell's rate is 0).
+        the rate significantly, when every cell's rate is 0, or with fewer than 8 residuals).
     """
-    q_med = float(np.median(rates2))
-    if residuals.size < 8 or not q_med > 0:
+    q_mean = float(np.mean(rates2))
+    if residuals.size < 8 or not q_mean > 0:
         return 0.0
     r2 = residuals**2 / np.clip(1.0 - leverage, 0.05, 1.0)
-    rhos = _RATIO_GRID * float(np.median(base_variance)) / q_med
-    var = base_variance[None, :] + rhos[:, None] * rates2[None, :]  # (g, n)
-    nll = np.sum(np.log(var), axis=1) + residuals.size * np.log(np.mean(r2[None, :] / var, axis=1) + 1e-300)
-    return float(rhos[int(np.argmin(nll))])
+    unit = float(np.median(base_variance)) / q_mean  # rho at which the rate part equals the base, on average
+
+    def nll(log_ratio: float) -> float:
+        var = base_variance + (unit * 10.0**log_ratio) * rates2
+        return float(np.sum(np.log(var)) + residuals.size * np.log(np.mean(r2 / var) + 1e-300))
+
+    found = minimize_scalar(nll, bounds=(-4.0, 4.0), method="bounded", options={"xatol": 1e-3})
+    gain = nll(-np.inf) - float(found.fun)
+    return unit * 10.0 ** float(found.x) if gain > _RATE_LR_THRESHOLD else 0.0
 
 
 def rate_weights(
@@ -1186,4 +1197,6 @@ class YuanPaperEstimator(_PresetYuan):
         "coarse_threshold_bins": float("inf"),
         "max_doppler_disagreement": None,
         "max_rate_radps": None,
+        "rate_weighting": False,
+        "rate_error_shared": False,
     }

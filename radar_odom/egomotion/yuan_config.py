@@ -166,7 +166,7 @@ class YuanConfig:
     near cells seen side-on carry errors several times the far ones'); the growth is
     estimated on each frame from the phase fit's own residuals (profile likelihood,
     :func:`~radar_odom.egomotion.yuan.direction_rate_variance_ratio`, docs/method.md
-    section 4.14); planar arrays only. False: the thermal-plus-floor weights alone."""
+    section 4.14); planar arrays and the fast solver only. False: the thermal-plus-floor weights alone."""
     rate_error_shared: bool = True
     """The direction-rate part of the cells' errors (``rate_weighting``) is taken as shared by
     the cells of a frame (same sign: the cells of one near object sweep the same way), so it
@@ -208,7 +208,7 @@ class YuanConfig:
                 raise ConfigError(f"YuanConfig.{name} must be a positive integer, got {value!r}")
         for name in (
             "phase_centre_correction", "transmitter_correction", "carrier_correction", "time_alignment",
-            "span_detection", "robust",
+            "span_detection", "robust", "rate_weighting", "rate_error_shared",
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"YuanConfig.{name} must be True or False, got {getattr(self, name)!r}")
