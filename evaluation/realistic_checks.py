@@ -4,7 +4,7 @@
     python evaluation/realistic_checks.py covariance
     python evaluation/realistic_checks.py calibration RUN_DIR
     python evaluation/realistic_checks.py consistency [--frames 100:400:10] [--seed 0] [--trials 12]
-    python evaluation/realistic_checks.py rates [--frames 0:300:6] [--seed 0]
+    python evaluation/realistic_checks.py rates [--frames 100:400:10] [--seed 0]
 
 ``gates``: `yuan` (and `yuan-pattern-search`) with and without the frame gates
 (``max_doppler_disagreement``, ``max_rate_radps``) on case A trials 0-29 and case B at 60 %
@@ -250,10 +250,12 @@ def rates(frames: range, seed: int) -> list[str]:
     lines = [
         f"`yuan` on frames {frames.start}:{frames.stop}:{frames.step} (noise seed {seed}). Residual: a velocity "
         "inlier's fine u . v minus a_k . v_true (Hann window, weights of (M40)). NEES: the default window "
-        "choice. Shared sign: frames "
-        "whose cells nearer than 8 m (at least 3) have a mean residual beyond twice its standard error.",
+        "choice. Shared sign: frames whose cells nearer than 8 m (at least 3) have a mean residual beyond "
+        "twice its standard error, of all frames with such cells and of those whose velocity NEES (Hann window, "
+        "weights of (M40)) is above 11.34.",
         "",
-        "| scene | cells nearer than 5 m / 5-8 / 8-12 / 12-20 / beyond 20 m: residual rms [mm/s] | shared sign "
+        "| scene | cells nearer than 5 m / 5-8 / 8-12 / 12-20 / beyond 20 m: residual rms [mm/s] (cells) | shared sign: "
+        "all frames; frames above 11.34 "
         "| " + " | ".join(f"NEES, > 11.34: {v}" for v in variants) + " |",
         "|---|---|---:|" + "---|" * len(variants),
     ]
@@ -261,24 +263,29 @@ def rates(frames: range, seed: int) -> list[str]:
         drive = open_drive(scene, DriveConfig(seed=seed))
         data = [drive.frame(k) for k in frames]
         truth = np.array([_truth(f) for f in data])
-        ranges, residuals, shared, n_near = [], [], 0, 0
+        ranges, residuals, shared, n_near, shared_bad, n_bad = [], [], 0, 0, 0, 0
         base = YuanEstimator(window="hann", rate_weighting=False, rate_error_shared=False)
         cells_row = []
         for f in data:
-            if not base.process_frame(f).valid:
+            result = base.process_frame(f)
+            if not result.valid:
                 continue
             r, e = _rate_cells(f, None, base)
             ranges.append(r)
             residuals.append(e)
             near = e[r < 8]
             if near.size >= 3:
+                one_sign = abs(near.mean()) > 2 * near.std(ddof=1) / np.sqrt(near.size)
                 n_near += 1
-                shared += abs(near.mean()) > 2 * near.std(ddof=1) / np.sqrt(near.size)
+                shared += one_sign
+                if velocity_nees_values([result], _truth(f)[None])[0] > 11.34:
+                    n_bad += 1
+                    shared_bad += one_sign
         r, e = np.concatenate(ranges), np.concatenate(residuals)
         for lo, hi in bands:
             m = (r >= lo) & (r < hi)
             cells_row.append(f"{np.sqrt(np.mean(e[m] ** 2)) * 1e3:.2f} ({np.count_nonzero(m)})" if m.any() else "-")
-        row = [Path(str(scene)).name, " / ".join(cells_row), f"{shared} of {n_near}"]
+        row = [Path(str(scene)).name, " / ".join(cells_row), f"{shared} of {n_near}; {shared_bad} of {n_bad}"]
         for opts in variants.values():
             results = [YuanEstimator(**opts).process_frame(f) for f in data]
             values = velocity_nees_values(results, truth)
