@@ -523,3 +523,15 @@ def test_rate_weights_units_and_the_shared_term():
     d = gain @ rate_mps
     np.testing.assert_allclose(with_shared - alone, _scale_factor(n - 3, None) * np.outer(d, d), rtol=1e-9, atol=1e-18)
     assert np.linalg.norm(d) > 1e-5  # not negligible: about 0.1 of the fit's own standard deviation here
+
+
+def test_a_single_fast_cell_does_not_take_the_rate_growth():
+    """Noiseless case-A frame (draw [0, 1]) whose one fast cell's residual made the growth run to
+    its search bound: the Hann fit's spread then lost the window choice to 'none' (5 mm/s off).
+    The growth is bounded at 10 times the base part on average, and the estimate stays at the
+    geometry's floor (0.1 mm/s)."""
+    d = draw_case_a(np.random.default_rng([0, 1]), 50)
+    frame = simulate_frame(d.scatterers, d.motion, RADAR, ArrayGeometry.ura(radar=RADAR),
+                           config=SimulationConfig(snr_db=None), rng=np.random.default_rng([0, 1, 1]))
+    result = YuanEstimator().process_frame(frame)
+    assert result.valid and np.max(np.abs(result.velocity_mps - d.motion.velocity_mps)) < 1e-3

@@ -1019,6 +1019,11 @@ def _direction_rates_squared(
     return np.sum(perp**2, axis=1) / np.maximum(ranges_m, 1e-6) ** 2
 
 
+_RATE_LOG_MAX = 1.0
+"""Upper end of the search in log10 of rho over its unit: the rate part at most 10 times the
+base part on average (beyond, a single fast cell with a large residual can take all of it: on
+a noiseless case-A frame the Hann fit's spread then lost the window choice, 5 mm/s off)."""
+
 _RATE_LR_THRESHOLD = 2.71
 """Twice the log-likelihood gain a growth rho > 0 must bring over rho = 0 to be used: the 95 %
 point of the boundary mixture ``(chi2(0) + chi2(1)) / 2`` (with constant variances, a rho > 0
@@ -1041,8 +1046,8 @@ def direction_rate_variance_ratio(
 
         rho = argmin  sum_k log(c_k + rho q_k) + n log(mean_k r_k^2 / ((1 - h_k)(c_k + rho q_k)))
 
-    over rho >= 0 (a bounded search in log rho over eight decades around the rho at which the
-    rate part equals the base part on average); a rho > 0 is kept only when it raises twice the
+    over rho >= 0 (a bounded search in log rho from 1e-4 to 10 times the rho at which the rate
+    part equals the base part on average); a rho > 0 is kept only when it raises twice the
     log-likelihood by more than 2.71 over rho = 0 (the boundary mixture's 95 % point), so that
     cells with constant variances keep their weights on about 19 frames in 20.
 
@@ -1073,7 +1078,7 @@ def direction_rate_variance_ratio(
         var = base_variance + (unit * 10.0**log_ratio) * rates2
         return float(np.sum(np.log(var)) + residuals.size * np.log(np.mean(r2 / var) + 1e-300))
 
-    found = minimize_scalar(nll, bounds=(-4.0, 4.0), method="bounded", options={"xatol": 1e-3})
+    found = minimize_scalar(nll, bounds=(-4.0, _RATE_LOG_MAX), method="bounded", options={"xatol": 1e-3})
     gain = nll(-np.inf) - float(found.fun)
     return unit * 10.0 ** float(found.x) if gain > _RATE_LR_THRESHOLD else 0.0
 
