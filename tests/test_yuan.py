@@ -535,3 +535,15 @@ def test_a_single_fast_cell_does_not_take_the_rate_growth():
                            config=SimulationConfig(snr_db=None), rng=np.random.default_rng([0, 1, 1]))
     result = YuanEstimator().process_frame(frame)
     assert result.valid and np.max(np.abs(result.velocity_mps - d.motion.velocity_mps)) < 1e-3
+
+
+def test_no_growth_leaves_the_estimate_as_without_rate_weights():
+    """A frame whose residuals show no direction-rate growth (noiseless case-A draw [0, 0]) gets
+    exactly the estimate of ``rate_weighting=False``: no refit, hence no new RANSAC draw."""
+    d = draw_case_a(np.random.default_rng([0, 0]), 50)
+    frame = simulate_frame(d.scatterers, d.motion, RADAR, ArrayGeometry.ura(radar=RADAR),
+                           config=SimulationConfig(snr_db=None), rng=np.random.default_rng([0, 0, 1]))
+    rated = YuanEstimator().process_frame(frame)
+    plain = YuanEstimator(rate_weighting=False, rate_error_shared=False).process_frame(frame)
+    np.testing.assert_array_equal(rated.velocity_mps, plain.velocity_mps)
+    np.testing.assert_array_equal(rated.covariance, plain.covariance)

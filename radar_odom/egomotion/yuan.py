@@ -680,9 +680,10 @@ class YuanEstimator:
         if cfg.rate_weighting and ranges is not None and basis is None and cfg.solver == "fast":  # 4.14
             rates2 = _direction_rates_squared(u_eff, ranges, _lift(vfit.x, basis))
             weights, rate_std = rate_weights(weights, rates2, vfit, a)
-            vfit = self._fit(
-                a[:, None, :], (fine - offset)[:, None], rng, p, 1.0, cfg.fine_threshold_mps, 64, weights
-            )
+            if np.any(rate_std > 0):  # refit only with new weights (a refit draws new RANSAC sets)
+                vfit = self._fit(
+                    a[:, None, :], (fine - offset)[:, None], rng, p, 1.0, cfg.fine_threshold_mps, 64, weights
+                )
         if n_measured is not None and (why := _off_plane_share(
             int(np.count_nonzero(vfit.inliers)), n_measured, "agree on the velocity", cfg
         )):
