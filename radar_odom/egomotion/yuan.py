@@ -664,8 +664,9 @@ class YuanEstimator:
         with ``n_measured`` (a linear array's cells with valid angles) the fit must keep at least
         ``plane_min_inlier_fraction`` of them (see :meth:`_plane_check`). With ``ranges`` and
         ``rate_weighting`` the weights grow a direction-rate term estimated from the fit's
-        residuals and the fit is repeated with them (docs/method.md, Eq. (M72)); the weights
-        used are returned with the fit and the fine values."""
+        residuals and, when the growth is significant, the fit is repeated with them
+        (docs/method.md, Eq. (M72)); the weights used and each cell's rate standard deviation
+        (zeros without a growth) are returned with the fit and the fine values."""
         cfg = self.config
         offset = arms @ omega  # b . omega
         rate_std = np.zeros_like(weights)
