@@ -213,8 +213,9 @@ def consistency(frames: range, seed: int, trials: int) -> list[str]:
     return lines
 
 
-def _rate_cells(frame, result, estimator) -> tuple[np.ndarray, np.ndarray]:
-    """Ranges [m] and residuals at the true velocity [m/s] of a `yuan` result's velocity inliers."""
+def _rate_cells(frame, estimator) -> tuple[np.ndarray, np.ndarray]:
+    """Ranges [m] and residuals at the true velocity [m/s] of the velocity inliers of the frame
+    ``estimator`` has just estimated (its ``last_cells``)."""
     from radar_odom.egomotion.cells import measure_cells
 
     cfg = estimator.config
@@ -270,7 +271,7 @@ def rates(frames: range, seed: int) -> list[str]:
             result = base.process_frame(f)
             if not result.valid:
                 continue
-            r, e = _rate_cells(f, None, base)
+            r, e = _rate_cells(f, base)
             ranges.append(r)
             residuals.append(e)
             near = e[r < 8]

@@ -1024,7 +1024,8 @@ def _direction_rates_squared(
 _RATE_LOG_MAX = 1.0
 """Upper end of the search in log10 of rho over its unit: the rate part at most 10 times the
 base part on average (beyond, a single fast cell with a large residual can take all of it: on
-a noiseless case-A frame the Hann fit's spread then lost the window choice, 5 mm/s off)."""
+a noiseless case-A frame the Hann fit's spread then lost the window choice to 'none',
+``tests/test_yuan.py::test_a_single_fast_cell_does_not_take_the_rate_growth``)."""
 
 _RATE_LR_THRESHOLD = 2.71
 """Twice the log-likelihood gain a growth rho > 0 must bring over rho = 0 to be used: the 95 %
