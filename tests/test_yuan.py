@@ -547,3 +547,56 @@ def test_no_growth_leaves_the_estimate_as_without_rate_weights():
     plain = YuanEstimator(rate_weighting=False, rate_error_shared=False).process_frame(frame)
     np.testing.assert_array_equal(rated.velocity_mps, plain.velocity_mps)
     np.testing.assert_array_equal(rated.covariance, plain.covariance)
+
+
+def _crossing_cells(compensate: bool):
+    """Noiseless frame of 40 isolated static scatterers (2-30 m) seen at 19.4 m/s mostly across
+    the boresight; per cell: range, and (measured - true) direction . v [m/s], for the long
+    group's direction at the groups' mean time and for each short group at its own centre."""
+    from radar_odom.egomotion.cells import measure_cells
+    from radar_odom.scene import Scatterers, directions
+
+    rng = np.random.default_rng(1)
+    n = 40
+    pos = rng.uniform(2.0, 30, n)[:, None] * directions(rng.uniform(-0.8, 0.8, n), rng.uniform(-0.2, 0.2, n))
+    v = np.array([-4.0, 19.0, 0.0])
+    frame = simulate_frame(
+        Scatterers(pos, np.ones(n, complex)), ConstantTwistMotion(v, np.zeros(3)), config=SimulationConfig(snr_db=None)
+    )
+    cfg = YuanConfig(window="hann", line_of_sight_compensation=compensate)
+    u0, u1 = cfg.groups(RADAR.n_chirps)
+    cells = measure_cells(frame, cfg.cells, (u0, u1), cfg.group_length)
+    t_c = RADAR.n_samples / RADAR.sample_rate_hz / 2  # the fast-time window's centre
+
+    def true_directions(t):
+        s = pos - v * t
+        return s / np.linalg.norm(s, axis=1, keepdims=True), s
+
+    t_mid = RADAR.pri_s * (u0 + u1 + cfg.group_length - 1) / 2 + t_c
+    u_mid, s_mid = true_directions(t_mid)
+    which = np.argmin(np.linalg.norm(s_mid[None] - (cells.ranges_m[:, None] * cells.directions)[:, None], axis=2), axis=1)
+    mid = np.einsum("kj,j->k", cells.directions - u_mid[which], v)
+    groups = []
+    for g, start in enumerate((u0, u1)):
+        u_g, _ = true_directions(RADAR.pri_s * (start + (cfg.group_length - 1) / 2) + t_c)
+        groups.append((cells.group_directions[g] - u_g[which]) @ v)
+    return cells.ranges_m, mid, np.array(groups)
+
+
+def test_long_group_direction_of_a_crossing_scatterer():
+    """Docs/method.md, Eq. (M74): over the 256 chirps of the long group a scatterer 3 m away
+    seen at 19.4 m/s changes its radial velocity by 0.6 m/s (1.6 long-group bins), and the
+    line of sight turns by 30 mrad; its long-group direction is then off by millimetres per
+    second in u . v, while each 64-chirp group's direction is within 1 mm/s. With the
+    quadratic phase removed, the long group's directions of cells nearer than 8 m are at
+    least four times closer to the truth, within the per-cell model error of the weights
+    (``cell_floor_mps``, 3 mm/s)."""
+    r, plain, groups = _crossing_cells(False)
+    near = r < 8
+    assert np.count_nonzero(near) >= 6
+    assert np.max(np.abs(groups[:, near])) < 1e-3, groups[:, near]
+    assert np.max(np.abs(plain[near])) > 5e-3, plain[near]
+    r2, compensated, _ = _crossing_cells(True)
+    near2 = r2 < 8
+    assert np.max(np.abs(compensated[near2])) < YuanConfig().cell_floor_mps, compensated[near2]
+    assert np.max(np.abs(compensated[near2])) < np.max(np.abs(plain[near])) / 4

@@ -289,10 +289,16 @@ def cells_at(
     return _at_steering(profiles, range_bins, _steering(profiles.shape[1], doppler_bins, window))
 
 
-def _steering(length: int, doppler_bins: ArrayLike, window: WindowName) -> NDArray[np.complex64]:
-    """(k, l) windowed slow-time DFT rows ``w_l exp(+j 2 pi n_k l / length)``."""
+def _steering(
+    length: int, doppler_bins: ArrayLike, window: WindowName, curvature: ArrayLike | None = None
+) -> NDArray[np.complex64]:
+    """(k, l) windowed slow-time DFT rows ``w_l exp(+j 2 pi n_k l / length)``, times
+    ``exp(+j c_k (l - (length - 1) / 2)^2)`` with ``curvature`` c_k [rad per chirp^2]."""
     n = np.asarray(doppler_bins, dtype=np.float64)
     steer = np.exp(2j * np.pi * np.outer(n, np.arange(length)) / length)  # (k, l)
+    if curvature is not None:
+        centred = (np.arange(length) - (length - 1) / 2) ** 2
+        steer = steer * np.exp(1j * np.outer(np.asarray(curvature, dtype=np.float64), centred))
     w = _window(window, length)
     if w is not None:
         steer = steer * w
@@ -399,6 +405,7 @@ def values_at_frequency(
     range_bins: ArrayLike,
     doppler_bins: ArrayLike,
     window: WindowName = "none",
+    curvature: ArrayLike | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.complex64]]:
     """Cells' values at given (fractional) Doppler bins and their sub-bin range bins.
 
@@ -406,7 +413,9 @@ def values_at_frequency(
     Doppler bin measured on a longer group, rescaled to this group's length), so that a
     group's value follows the scatterer the long group resolved, not the bin grid of the
     short one; the range bin is refined from the neighbouring range bins at the same
-    frequency as in :func:`interpolate_peaks`.
+    frequency as in :func:`interpolate_peaks`. With ``curvature`` the slow-time phase of
+    each cell is first freed of a quadratic term ``-c_k (l - l_c)^2`` about the group's centre
+    l_c (a scatterer whose radial velocity changes during the group; docs/method.md, Eq. (M74)).
 
     Parameters
     ----------
@@ -418,6 +427,8 @@ def values_at_frequency(
         Doppler bins on this group's local chirp index (any real value).
     window : str
         Slow-time window of the group.
+    curvature : (k,) float array, optional
+        Quadratic slow-time phase to remove from each cell [rad per chirp^2]; None: none.
 
     Returns
     -------
@@ -427,7 +438,7 @@ def values_at_frequency(
         The cells' values at their integer range bin and given Doppler bin.
     """
     m = np.asarray(range_bins, dtype=np.int64)
-    steer = _steering(profiles.shape[1], doppler_bins, window)  # the same rows for the three range bins
+    steer = _steering(profiles.shape[1], doppler_bins, window, curvature)  # the same rows for the three range bins
     x0, minus, plus = (_at_steering(profiles, bins, steer) for bins in (m, m - 1, m + 1))
     return m + _sub_bin_offset(x0, minus, plus, profiles.shape[2], window), x0
 

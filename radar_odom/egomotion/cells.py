@@ -35,6 +35,7 @@ from radar_odom.dsp.range_doppler import (
 from radar_odom.egomotion.translation import aperture_effective_directions, locate_scatterers, rotation_arms_m
 from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.frame import Frame
+from radar_odom.egomotion.robust import robust_linear_fit
 from radar_odom.radar import SPEED_OF_LIGHT_MPS, RadarConfig
 
 __all__ = [
@@ -114,12 +115,17 @@ class CellConfig:
     group's end; each group's values are taken at the cell's own (long-group) frequency. A
     long group's finer Doppler bins separate scatterers that share a short group's bin, so
     dense scenes give more cells that hold one scatterer (docs/method.md section 4.5)."""
+    line_of_sight_compensation: bool = True
+    """With ``span_detection``: measure the long group's channel values with each cell's
+    quadratic slow-time phase removed, predicted from a first velocity of the Doppler bins
+    (a near scatterer crossing the beam changes its radial velocity during the long group,
+    which biases its direction; docs/method.md, Eq. (M74))."""
 
     def __post_init__(self) -> None:
         if self.window not in ("none", "hann"):
             raise ConfigError(f"CellConfig.window must be one of none, hann, got {self.window!r}")
         for name in ("phase_centre_correction", "transmitter_correction", "carrier_correction", "time_alignment",
-                     "span_detection"):
+                     "span_detection", "line_of_sight_compensation"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"CellConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.detection not in ("reference", "summed-os"):
@@ -372,6 +378,17 @@ def _measure_cells(
     # 4. Angles per cell in every group (Eq. 22-24), and on the long group.
     dirs = [estimate_angles(z, array, radar.wavelength_m, cfg.angles).directions for z in zs]
     long_dir = estimate_angles(long_z, array, radar.wavelength_m, cfg.angles).directions if span else None
+    if span and cfg.line_of_sight_compensation and array.aperture_rank >= 2:
+        # A near scatterer's radial velocity changes during the long group: its values, and
+        # so its direction, are measured again with that change's quadratic phase removed.
+        curvature = _slow_time_curvature(long_dir, coarse, long_rb * radar.range_resolution_m, radar, span_length)
+        if curvature is not None:
+            _, long_z = values_at_frequency(detect_profiles, m, long_db, cfg.window, curvature)
+            if array.channel_calibration is not None:
+                long_z = long_z / array.channel_calibration.astype(np.complex64)
+            if array.is_tdm:
+                long_z = long_z * comp
+            long_dir = estimate_angles(long_z, array, radar.wavelength_m, cfg.angles).directions
     clock.lap("angles")
     ok = np.all(np.isfinite(dirs[0]), axis=1)
     for d in dirs[1:] + ([long_dir] if span else []):
@@ -455,6 +472,38 @@ def _measure_cells(
         group_ranges_m=np.stack(group_ranges),
         rotation_arms_m=arms,
     )
+
+
+def _slow_time_curvature(
+    directions: NDArray[np.float64], coarse: NDArray[np.float64], ranges: NDArray[np.float64],
+    radar: RadarConfig, length: int,
+) -> NDArray[np.float64] | None:
+    """Quadratic slow-time phase of each cell over a group of ``length`` chirps [rad per chirp^2]
+    (docs/method.md, Eq. (M74)), or None when no first velocity can be fitted.
+
+    A static scatterer seen from a radar moving at v has ``d^2R/dt^2 = (|v|^2 - (u . v)^2) / R``;
+    its slow-time phase ``-(4 pi / lambda) R(t)`` then has the quadratic coefficient
+    ``(2 pi / lambda) T^2 d^2R/dt^2`` per chirp^2. v is a robust fit of the cells' Doppler values
+    on their directions (RANSAC, threshold 0.2 of the group's Doppler bin, fixed seed); each
+    cell's own Doppler value gives its u . v. Moving scatterers get a wrong curvature; they are
+    the velocity fits' outliers in any case.
+    """
+    good = np.all(np.isfinite(directions), axis=1) & np.isfinite(coarse) & (ranges > 0)
+    if np.count_nonzero(good) < 6:
+        return None
+    threshold = 0.2 * radar.velocity_resolution_mps(length)
+    try:
+        fit = robust_linear_fit(
+            directions[good][:, None, :], coarse[good][:, None], np.random.default_rng(0),
+            min_cells=3, dof_per_cell=1.0, threshold=threshold,
+        )
+    except EstimationError:
+        return None
+    if not np.all(np.isfinite(fit.x)):
+        return None
+    speed2 = float(fit.x @ fit.x)
+    accel = np.maximum(speed2 - coarse**2, 0.0) / np.maximum(ranges, radar.range_resolution_m)
+    return np.where(good, 2 * np.pi / radar.wavelength_m * accel * radar.pri_s**2, 0.0)
 
 
 def _channel_apertures(

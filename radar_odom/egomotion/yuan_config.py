@@ -95,6 +95,9 @@ class YuanConfig:
     finer Doppler bins separate scatterers that share a short group's bin), the groups'
     values taken at each cell's own frequency (see :attr:`CellConfig.span_detection`);
     False: detect on the first group (the paper)."""
+    line_of_sight_compensation: bool = True
+    """With ``span_detection``: the long group's values with each cell's quadratic slow-time
+    phase removed (see :attr:`CellConfig.line_of_sight_compensation`)."""
     robust: bool = True
     """Robust fits (RANSAC / least median of squares, then least squares on inliers);
     False: plain least squares over all cells."""
@@ -208,7 +211,7 @@ class YuanConfig:
                 raise ConfigError(f"YuanConfig.{name} must be a positive integer, got {value!r}")
         for name in (
             "phase_centre_correction", "transmitter_correction", "carrier_correction", "time_alignment",
-            "span_detection", "robust", "rate_weighting", "rate_error_shared",
+            "span_detection", "line_of_sight_compensation", "robust", "rate_weighting", "rate_error_shared",
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"YuanConfig.{name} must be True or False, got {getattr(self, name)!r}")
@@ -295,6 +298,7 @@ class YuanConfig:
             carrier_correction=self.carrier_correction,
             time_alignment=self.time_alignment,
             span_detection=self.span_detection,
+            line_of_sight_compensation=self.line_of_sight_compensation,
         )
 
     def groups(self, n_chirps: int) -> tuple[int, int]:
