@@ -13,7 +13,8 @@ movers, trials 0-7 (how many estimates differ), and the velocity RMSE on scene1 
 ``covariance``: every 6th frame of 100-399 of scene1 and scene2 through `yuan`: the median
 squared Mahalanobis velocity error (chi^2(3) median 2.37) by the number of inlier cells.
 ``calibration``: from the ``estimates/*.json`` of a ``radar-odom evaluate`` run, per scene
-and method, percentiles of |error| / sigma of vx, vy, vz.
+and method, percentiles of |error| / sigma of vx, vy, vz, the velocity NEES, and the rms error
+and median claimed sigma per axis on the frames above chi^2(3)'s 99 % point and on the others.
 ``consistency``: `yuan` on the frames ``--frames`` (start:stop:step) of scene1 and scene2 (noise
 seed ``--seed``) and on case A trials 0 to ``--trials - 1`` (Monte Carlo seed ``--seed``): mean
 3-dof velocity NEES (3 when consistent), share of frames above chi^2(3)'s 99 % point 11.34,
@@ -132,24 +133,44 @@ def covariance() -> list[str]:
 
 
 def calibration(run: Path) -> list[str]:
-    """Percentiles of |error| / sigma, and cells used, per scene and method from a run's estimates."""
+    """Percentiles of |error| / sigma, cells used, and the velocity NEES per scene and method from
+    a run's estimates; for the frames whose NEES is above 11.34 and for the others, the rms
+    velocity error and the median claimed standard deviation per axis."""
     lines = [
-        "| scene / method | cells used (median) | p50 vx, vy, vz | p90 vx, vy, vz |",
-        "|---|---:|---|---|",
+        "| scene / method | cells used (median) | p50 vx, vy, vz | p90 vx, vy, vz | velocity NEES mean; > 11.34 "
+        "| above 11.34: rms error / median sigma vx, vy, vz [mm/s] | the others: rms error / median sigma [mm/s] |",
+        "|---|---:|---|---|---|---|---|",
     ]
     for path in sorted((run / "estimates").glob("*.json")):
-        z, cells = [], []
+        z, cells, errs, stds, nees = [], [], [], [], []
         for item in json.loads(path.read_text()):
             if item["valid"]:
                 err = np.array(item["error"]["velocity_mps"], dtype=float)
-                std = np.sqrt(np.diag(np.array(item["covariance"], dtype=float))[:3])
+                cov = np.array(item["covariance"], dtype=float)[:3, :3]
+                std = np.sqrt(np.diag(cov))
                 z.append(np.abs(err) / std)
                 cells.append(item["n_detections"])
+                errs.append(err)
+                stds.append(std)
+                nees.append(float(err @ np.linalg.solve(cov, err)))
         if z:
             p50, p90 = np.percentile(np.array(z), [50, 90], axis=0)
             fmt = lambda p: ", ".join(f"{x:.1f}" for x in p)  # noqa: E731
+            errs, stds, nees = np.array(errs) * 1e3, np.array(stds) * 1e3, np.array(nees)
+            above = nees > 11.34
+
+            def split(mask: np.ndarray) -> str:
+                if not mask.any():
+                    return "-"
+                rms = np.sqrt(np.mean(errs[mask] ** 2, axis=0))
+                med = np.median(stds[mask], axis=0)
+                return ", ".join(f"{r:.2g} / {m:.2g}" for r, m in zip(rms, med))
+
             name = path.stem.replace("__", " / ")
-            lines.append(f"| {name} | {np.median(cells):.0f} | {fmt(p50)} | {fmt(p90)} |")
+            lines.append(
+                f"| {name} | {np.median(cells):.0f} | {fmt(p50)} | {fmt(p90)} | {nees.mean():.2f}; {above.mean():.3f} "
+                f"| {split(above)} | {split(~above)} |"
+            )
     return lines
 
 
