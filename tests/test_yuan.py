@@ -572,31 +572,35 @@ def _crossing_cells(compensate: bool):
         s = pos - v * t
         return s / np.linalg.norm(s, axis=1, keepdims=True), s
 
-    t_mid = RADAR.pri_s * (u0 + u1 + cfg.group_length - 1) / 2 + t_c
+    t_mid = RADAR.pri_s * (u0 + u1 + cfg.group_length) / 2 + t_c  # periodic Hann: centred on chirp N / 2
     u_mid, s_mid = true_directions(t_mid)
     which = np.argmin(np.linalg.norm(s_mid[None] - (cells.ranges_m[:, None] * cells.directions)[:, None], axis=2), axis=1)
     mid = np.einsum("kj,j->k", cells.directions - u_mid[which], v)
     groups = []
     for g, start in enumerate((u0, u1)):
-        u_g, _ = true_directions(RADAR.pri_s * (start + (cfg.group_length - 1) / 2) + t_c)
+        u_g, _ = true_directions(RADAR.pri_s * (start + cfg.group_length / 2) + t_c)
         groups.append((cells.group_directions[g] - u_g[which]) @ v)
     return cells.ranges_m, mid, np.array(groups)
 
 
 def test_long_group_direction_of_a_crossing_scatterer():
     """Docs/method.md, Eq. (M74): over the 256 chirps of the long group a scatterer 3 m away
-    seen at 19.4 m/s changes its radial velocity by 0.6 m/s (1.6 long-group bins), and the
-    line of sight turns by 30 mrad; its long-group direction is then off by millimetres per
-    second in u . v, while each 64-chirp group's direction is within 1 mm/s. With the
-    quadratic phase removed, the long group's directions of cells nearer than 8 m are at
-    least four times closer to the truth, within the per-cell model error of the weights
-    (``cell_floor_mps``, 3 mm/s)."""
+    seen at 19.4 m/s changes its radial velocity by about 0.6 m/s (1.7 long-group bins), and its
+    line of sight turns by about 33 mrad; its long-group direction is then off by millimetres
+    per second in u . v (2-13 mm/s for the cells nearer than 8 m), while each 64-chirp group's
+    direction is within half the per-cell model error of the weights (``cell_floor_mps`` / 2,
+    1.5 mm/s). With the quadratic phase removed, every near cell's long-group direction is at
+    least four times closer to the truth and within the same 1.5 mm/s. Truth directions at the
+    time the periodic Hann windows are centred on (chirp N / 2 of each group, the fast-time
+    window's middle sample)."""
     r, plain, groups = _crossing_cells(False)
+    bound = YuanConfig().cell_floor_mps / 2
     near = r < 8
     assert np.count_nonzero(near) >= 6
-    assert np.max(np.abs(groups[:, near])) < 1e-3, groups[:, near]
-    assert np.max(np.abs(plain[near])) > 5e-3, plain[near]
+    assert np.max(np.abs(groups[:, near])) < bound, groups[:, near]
+    assert np.max(np.abs(plain[near])) > 4 * bound, plain[near]
     r2, compensated, _ = _crossing_cells(True)
     near2 = r2 < 8
-    assert np.max(np.abs(compensated[near2])) < YuanConfig().cell_floor_mps, compensated[near2]
-    assert np.max(np.abs(compensated[near2])) < np.max(np.abs(plain[near])) / 4
+    assert np.allclose(np.sort(r[near]), np.sort(r2[near2]), atol=1e-4)  # the same cells
+    assert np.max(np.abs(compensated[near2])) < bound, compensated[near2]
+    assert np.all(np.abs(compensated[near2])[np.argsort(r2[near2])] < np.abs(plain[near])[np.argsort(r[near])] / 4)

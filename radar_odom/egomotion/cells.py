@@ -119,7 +119,8 @@ class CellConfig:
     """With ``span_detection``: measure the long group's channel values with each cell's
     quadratic slow-time phase removed, predicted from a first velocity of the Doppler bins
     (a near scatterer crossing the beam changes its radial velocity during the long group,
-    which biases its direction; docs/method.md, Eq. (M74))."""
+    which biases its direction; docs/method.md, Eq. (M74)). Planar arrays only; the first
+    velocity assumes a static world and a radar at constant velocity."""
 
     def __post_init__(self) -> None:
         if self.window not in ("none", "hann"):
