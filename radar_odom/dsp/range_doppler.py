@@ -267,8 +267,13 @@ def cells_at(
     range_bins: ArrayLike,
     doppler_bins: ArrayLike,
     window: WindowName = "none",
+    curvature: ArrayLike | None = None,
 ) -> NDArray[np.complex64]:
     """Range-Doppler values of every channel at given cells (k, n_virtual).
+
+    With ``curvature`` each cell's slow-time phase is first freed of a quadratic term
+    ``-c_k (l - l_c)^2`` about the group's centre l_c (a scatterer whose radial velocity changes
+    during the group; docs/method.md, Eq. (M74)).
 
     Parameters
     ----------
@@ -280,13 +285,16 @@ def cells_at(
         Doppler bins (integer or fractional), on the group's local chirp index.
     window : str
         Slow-time window (the fast-time one is applied in :func:`range_profiles`).
+    curvature : (k,) float array, optional
+        Quadratic slow-time phase to remove from each cell [rad per chirp^2]; None: none.
 
     Returns
     -------
     (k, n_virtual) complex64 array
-        ``sum_l w_l profiles[p, l, m_k] exp(+j 2 pi n_k l / length)`` (Eq. 13 at the cell).
+        ``sum_l w_l profiles[p, l, m_k] exp(+j 2 pi n_k l / length)`` (Eq. 13 at the cell),
+        times ``exp(+j c_k (l - (length - 1) / 2)^2)`` inside the sum with ``curvature``.
     """
-    return _at_steering(profiles, range_bins, _steering(profiles.shape[1], doppler_bins, window))
+    return _at_steering(profiles, range_bins, _steering(profiles.shape[1], doppler_bins, window, curvature))
 
 
 def _steering(
@@ -405,7 +413,6 @@ def values_at_frequency(
     range_bins: ArrayLike,
     doppler_bins: ArrayLike,
     window: WindowName = "none",
-    curvature: ArrayLike | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.complex64]]:
     """Cells' values at given (fractional) Doppler bins and their sub-bin range bins.
 
@@ -413,9 +420,7 @@ def values_at_frequency(
     Doppler bin measured on a longer group, rescaled to this group's length), so that a
     group's value follows the scatterer the long group resolved, not the bin grid of the
     short one; the range bin is refined from the neighbouring range bins at the same
-    frequency as in :func:`interpolate_peaks`. With ``curvature`` the slow-time phase of
-    each cell is first freed of a quadratic term ``-c_k (l - l_c)^2`` about the group's centre
-    l_c (a scatterer whose radial velocity changes during the group; docs/method.md, Eq. (M74)).
+    frequency as in :func:`interpolate_peaks`.
 
     Parameters
     ----------
@@ -427,8 +432,6 @@ def values_at_frequency(
         Doppler bins on this group's local chirp index (any real value).
     window : str
         Slow-time window of the group.
-    curvature : (k,) float array, optional
-        Quadratic slow-time phase to remove from each cell [rad per chirp^2]; None: none.
 
     Returns
     -------
@@ -438,7 +441,7 @@ def values_at_frequency(
         The cells' values at their integer range bin and given Doppler bin.
     """
     m = np.asarray(range_bins, dtype=np.int64)
-    steer = _steering(profiles.shape[1], doppler_bins, window, curvature)  # the same rows for the three range bins
+    steer = _steering(profiles.shape[1], doppler_bins, window)  # the same rows for the three range bins
     x0, minus, plus = (_at_steering(profiles, bins, steer) for bins in (m, m - 1, m + 1))
     return m + _sub_bin_offset(x0, minus, plus, profiles.shape[2], window), x0
 

@@ -26,16 +26,17 @@ from radar_odom.array import ArrayGeometry
 from radar_odom.dsp.angles import AngleConfig, estimate_angles, steering_vectors
 from radar_odom.dsp.cfar import CfarConfig, ca_cfar_2d, os_cfar_2d, suppress_sidelobes
 from radar_odom.dsp.range_doppler import (
+    cells_at,
     effective_carrier_hz,
     interpolate_peaks,
     range_profiles,
     reference_spectrum,
     values_at_frequency,
 )
+from radar_odom.egomotion.robust import robust_linear_fit
 from radar_odom.egomotion.translation import aperture_effective_directions, locate_scatterers, rotation_arms_m
 from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.frame import Frame
-from radar_odom.egomotion.robust import robust_linear_fit
 from radar_odom.radar import SPEED_OF_LIGHT_MPS, RadarConfig
 
 __all__ = [
@@ -384,7 +385,7 @@ def _measure_cells(
         # so its direction, are measured again with that change's quadratic phase removed.
         curvature = _slow_time_curvature(long_dir, coarse, long_rb * radar.range_resolution_m, radar, span_length)
         if curvature is not None:
-            _, long_z = values_at_frequency(detect_profiles, m, long_db, cfg.window, curvature)
+            long_z = cells_at(detect_profiles, m, long_db, cfg.window, curvature)
             if array.channel_calibration is not None:
                 long_z = long_z / array.channel_calibration.astype(np.complex64)
             if array.is_tdm:
