@@ -367,15 +367,14 @@ def _measure_cells(
         signed_db = np.where(signed_db >= length / 2, signed_db - length, signed_db)
         coarse = -signed_db * radar.velocity_resolution_mps(length)  # u . v = -dR/dt
     clock.lap("cells")
-    if array.channel_calibration is not None:  # recorded = ideal x gain
-        zs = [z / array.channel_calibration.astype(np.complex64) for z in zs]
-        if span:
-            long_z = long_z / array.channel_calibration.astype(np.complex64)
-    if array.is_tdm:  # each channel's slot adds the Doppler phase of its time offset
-        comp = np.exp(-4j * np.pi / radar.wavelength_m * np.outer(coarse, array.channel_time_offsets_s))
-        zs = [z * comp for z in zs]
-        if span:
-            long_z = long_z * comp
+    # Each TDM channel's slot adds the Doppler phase of its time offset.
+    tdm_phase = (
+        np.exp(-4j * np.pi / radar.wavelength_m * np.outer(coarse, array.channel_time_offsets_s))
+        if array.is_tdm else None
+    )
+    zs = [_calibrated(z, array, tdm_phase) for z in zs]
+    if span:
+        long_z = _calibrated(long_z, array, tdm_phase)
 
     # 4. Angles per cell in every group (Eq. 22-24), and on the long group.
     dirs = [estimate_angles(z, array, radar.wavelength_m, cfg.angles).directions for z in zs]
@@ -385,11 +384,7 @@ def _measure_cells(
         # so its direction, are measured again with that change's quadratic phase removed.
         curvature = _slow_time_curvature(long_dir, coarse, long_rb * radar.range_resolution_m, radar, span_length)
         if curvature is not None:
-            long_z = cells_at(detect_profiles, m, long_db, cfg.window, curvature)
-            if array.channel_calibration is not None:
-                long_z = long_z / array.channel_calibration.astype(np.complex64)
-            if array.is_tdm:
-                long_z = long_z * comp
+            long_z = _calibrated(cells_at(detect_profiles, m, long_db, cfg.window, curvature), array, tdm_phase)
             long_dir = estimate_angles(long_z, array, radar.wavelength_m, cfg.angles).directions
     clock.lap("angles")
     ok = np.all(np.isfinite(dirs[0]), axis=1)
@@ -474,6 +469,18 @@ def _measure_cells(
         group_ranges_m=np.stack(group_ranges),
         rotation_arms_m=arms,
     )
+
+
+def _calibrated(
+    z: NDArray[np.complexfloating], array: ArrayGeometry, tdm_phase: NDArray[np.complexfloating] | None
+) -> NDArray[np.complexfloating]:
+    """(k, n) channel values with the calibration gains divided out (recorded = ideal x gain) and
+    the TDM slots' Doppler phases ``tdm_phase`` (k, n) removed (docs/method.md section 4.7)."""
+    if array.channel_calibration is not None:
+        z = z / array.channel_calibration.astype(np.complex64)
+    if tdm_phase is not None:
+        z = z * tdm_phase
+    return z
 
 
 def _slow_time_curvature(
