@@ -563,7 +563,7 @@ def _crossing_cells(compensate: bool):
     frame = simulate_frame(
         Scatterers(pos, np.ones(n, complex)), ConstantTwistMotion(v, np.zeros(3)), config=SimulationConfig(snr_db=None)
     )
-    cfg = YuanConfig(window="hann", line_of_sight_compensation=compensate)
+    cfg = YuanConfig(window="hann", line_of_sight_compensation=compensate, range_migration_compensation=compensate)
     u0, u1 = cfg.groups(RADAR.n_chirps)
     cells = measure_cells(frame, cfg.cells, (u0, u1), cfg.group_length)
     t_c = RADAR.n_samples / RADAR.sample_rate_hz / 2  # the fast-time window's centre
@@ -584,15 +584,16 @@ def _crossing_cells(compensate: bool):
 
 
 def test_long_group_direction_of_a_crossing_scatterer():
-    """Docs/method.md, Eq. (M74): over the 256 chirps of the long group a scatterer 3 m away
-    seen at 19.4 m/s changes its radial velocity by about 0.6 m/s (1.7 long-group bins), and its
-    line of sight turns by about 33 mrad; its long-group direction is then off by millimetres
-    per second in u . v (2-13 mm/s for the cells nearer than 8 m), while each 64-chirp group's
-    direction is within half the per-cell model error of the weights (``cell_floor_mps`` / 2,
-    1.5 mm/s). With the quadratic phase removed, every near cell's long-group direction is at
-    least four times closer to the truth and within the same 1.5 mm/s. Truth directions at the
-    time the periodic Hann windows are centred on (chirp N / 2 of each group, the fast-time
-    window's middle sample)."""
+    """Docs/method.md, Eqs. (M74) and (M75): over the 256 chirps of the long group a scatterer
+    3 m away seen at 19.4 m/s changes its radial velocity by about 0.6 m/s (1.7 long-group
+    bins), its line of sight turns by about 33 mrad and its range moves by half a range bin;
+    its long-group direction is then off by millimetres per second in u . v (2-13 mm/s for the
+    cells nearer than 8 m), while each 64-chirp group's direction is within half the per-cell
+    model error of the weights (``cell_floor_mps`` / 2, 1.5 mm/s). With the quadratic phase
+    removed and the range migration's amplitude made even, every near cell's long-group
+    direction is at least four times closer to the truth and within the same 1.5 mm/s. Truth
+    directions at the time the periodic Hann windows are centred on (chirp N / 2 of each group,
+    the fast-time window's middle sample)."""
     r, plain, groups = _crossing_cells(False)
     bound = YuanConfig().cell_floor_mps / 2
     near = r < 8

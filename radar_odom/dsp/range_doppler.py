@@ -26,6 +26,7 @@ __all__ = [
     "cells_at",
     "interpolate_peaks",
     "values_at_frequency",
+    "window_response",
     "effective_carrier_hz",
     "signed_doppler_bins",
     "doppler_bin_to_velocity",
@@ -268,12 +269,16 @@ def cells_at(
     doppler_bins: ArrayLike,
     window: WindowName = "none",
     curvature: ArrayLike | None = None,
+    migration: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> NDArray[np.complex64]:
     """Range-Doppler values of every channel at given cells (k, n_virtual).
 
     With ``curvature`` each cell's slow-time phase is first freed of a quadratic term
     ``-c_k (l - l_c)^2`` about the group's centre l_c (a scatterer whose radial velocity changes
-    during the group; docs/method.md, Eq. (M74)).
+    during the group; docs/method.md, Eq. (M74)). With ``migration`` each chirp is weighted by
+    the mirror image of the amplitude the scatterer's range migration gives it in its range bin,
+    ``|W(delta_k - s_k (l - l_c))| / |W(delta_k)|`` (W the fast-time window's response), so that
+    the product of the two is even about the group's centre (docs/method.md, Eq. (M75)).
 
     Parameters
     ----------
@@ -287,14 +292,73 @@ def cells_at(
         Slow-time window (the fast-time one is applied in :func:`range_profiles`).
     curvature : (k,) float array, optional
         Quadratic slow-time phase to remove from each cell [rad per chirp^2]; None: none.
+    migration : ((k,) float array, (k,) float array), optional
+        Each cell's scatterer's offset from its range bin at the group's centre, ``delta_k``
+        [bins, in (-1/2, 1/2)], and its range rate ``s_k`` [bins per chirp]; None: none.
 
     Returns
     -------
     (k, n_virtual) complex64 array
         ``sum_l w_l profiles[p, l, m_k] exp(+j 2 pi n_k l / length)`` (Eq. 13 at the cell),
-        times ``exp(+j c_k (l - (length - 1) / 2)^2)`` inside the sum with ``curvature``.
+        times ``exp(+j c_k (l - (length - 1) / 2)^2)`` inside the sum with ``curvature`` and
+        the migration weight above with ``migration``.
     """
-    return _at_steering(profiles, range_bins, _steering(profiles.shape[1], doppler_bins, window, curvature))
+    steer = _steering(profiles.shape[1], doppler_bins, window, curvature)
+    if migration is not None:
+        weights = _migration_weights(profiles.shape[1], profiles.shape[2], window, *migration)
+        steer = (steer * weights).astype(np.complex64)
+    return _at_steering(profiles, range_bins, steer)
+
+
+def window_response(window: WindowName, n: int, offsets: ArrayLike) -> NDArray[np.float64]:
+    """Magnitude of the periodic window's transform at offsets from a tone, ``|W(delta)|`` (same
+    shape as ``offsets``), relative to ``W(0)``.
+
+    ``W(delta) = sum_b w_b exp(+j 2 pi delta b / n)``: for the rectangular window the Dirichlet
+    kernel ``D(delta) = (1 - e^{j 2 pi delta}) / (1 - e^{j 2 pi delta / n})`` (n at delta = 0);
+    a periodic cosine-sum window ``w_b = sum_i (-1)^i a_i cos(2 pi i b / n)`` is the same sum of
+    shifted kernels, ``sum_i (-1)^i (a_i / 2) (D(delta + i) + D(delta - i))`` (``a_0`` once).
+
+    Parameters
+    ----------
+    window : {"none", "hann", "hamming", "blackman"}
+        The window.
+    n : int
+        Its length (samples).
+    offsets : array
+        Offsets ``delta`` [bins].
+
+    Returns
+    -------
+    array
+        ``|W(delta)| / W(0)``.
+    """
+    coefficients = {"none": (1.0,), "hann": (0.5, 0.5), "hamming": (0.54, 0.46), "blackman": (0.42, 0.5, 0.08)}
+    if window not in coefficients:
+        raise ConfigError(f"window must be one of none, hann, hamming, blackman, got {window!r}")
+    d = np.asarray(offsets, dtype=np.float64)
+
+    def dirichlet(x: NDArray[np.float64]) -> NDArray[np.complex128]:
+        den = 1 - np.exp(2j * np.pi * x / n)
+        near = np.abs(np.sin(np.pi * x / n)) < 1e-9
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = (1 - np.exp(2j * np.pi * x)) / np.where(near, 1.0, den)
+        return np.where(near, complex(n), out)
+
+    total = np.zeros(d.shape, dtype=np.complex128)
+    for i, a in enumerate(coefficients[window]):
+        total += a * dirichlet(d) if i == 0 else (-1) ** i * (a / 2) * (dirichlet(d + i) + dirichlet(d - i))
+    return np.abs(total) / (coefficients[window][0] * n)
+
+
+def _migration_weights(
+    length: int, n_samples: int, window: WindowName, offset: ArrayLike, rate: ArrayLike
+) -> NDArray[np.float64]:
+    """(k, length) slow-time weights ``|W(delta_k - s_k (l - l_c))| / |W(delta_k)|`` of Eq. (M75)."""
+    delta = np.asarray(offset, dtype=np.float64)[:, None]
+    s = np.asarray(rate, dtype=np.float64)[:, None]
+    centred = (np.arange(length) - (length - 1) / 2)[None]
+    return window_response(window, n_samples, delta - s * centred) / window_response(window, n_samples, delta)
 
 
 def _steering(
@@ -413,6 +477,7 @@ def values_at_frequency(
     range_bins: ArrayLike,
     doppler_bins: ArrayLike,
     window: WindowName = "none",
+    migration: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.complex64]]:
     """Cells' values at given (fractional) Doppler bins and their sub-bin range bins.
 
@@ -432,6 +497,9 @@ def values_at_frequency(
         Doppler bins on this group's local chirp index (any real value).
     window : str
         Slow-time window of the group.
+    migration : ((k,) float array, (k,) float array), optional
+        Range offsets at this group's centre [bins] and range rates [bins per chirp]: the
+        values (not the sub-bin ranges) with the migration weights of :func:`cells_at`.
 
     Returns
     -------
@@ -443,7 +511,11 @@ def values_at_frequency(
     m = np.asarray(range_bins, dtype=np.int64)
     steer = _steering(profiles.shape[1], doppler_bins, window)  # the same rows for the three range bins
     x0, minus, plus = (_at_steering(profiles, bins, steer) for bins in (m, m - 1, m + 1))
-    return m + _sub_bin_offset(x0, minus, plus, profiles.shape[2], window), x0
+    sub_bin = m + _sub_bin_offset(x0, minus, plus, profiles.shape[2], window)
+    if migration is not None:
+        weights = _migration_weights(profiles.shape[1], profiles.shape[2], window, *migration)
+        x0 = _at_steering(profiles, m, (steer * weights).astype(np.complex64))
+    return sub_bin, x0
 
 
 def effective_carrier_hz(radar: RadarConfig, range_m: ArrayLike, window: WindowName = "none") -> NDArray[np.float64]:

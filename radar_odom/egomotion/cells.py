@@ -122,12 +122,20 @@ class CellConfig:
     (a near scatterer crossing the beam changes its radial velocity during the long group,
     which biases its direction; docs/method.md, Eq. (M74)). Planar arrays only; the first
     velocity assumes a static world and a radar at constant velocity."""
+    range_migration_compensation: bool = True
+    """With ``span_detection``: weight each cell's chirps by the mirror image of the amplitude
+    its scatterer's range migration gives it in its range bin, from the cell's sub-bin range and
+    its own Doppler value, in every group (docs/method.md, Eq. (M75)). Otherwise the amplitude
+    falls or rises across a group as the scatterer leaves its bin's centre, and with the slightly
+    different Doppler of each channel that gives the channels different phases: a direction and
+    a phase difference that depend on where the scatterer sits in its range bin (up to 3 mm/s
+    in ``u . v`` at 3 m and 21 m/s)."""
 
     def __post_init__(self) -> None:
         if self.window not in ("none", "hann"):
             raise ConfigError(f"CellConfig.window must be one of none, hann, got {self.window!r}")
         for name in ("phase_centre_correction", "transmitter_correction", "carrier_correction", "time_alignment",
-                     "span_detection", "line_of_sight_compensation"):
+                     "span_detection", "line_of_sight_compensation", "range_migration_compensation"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"CellConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.detection not in ("reference", "summed-os"):
@@ -351,13 +359,26 @@ def _measure_cells(
         raise CellExtractionError(f"{m.size} detections, fewer than {cfg.min_detections}", int(m.size))
 
     # Sub-bin range and Doppler of each cell in every group, and the cells' channel values.
+    long_migration = None
     if span:
         # Each group's values at the cell's own frequency, measured on the long group (finer
         # Doppler bins separate scatterers that share a short group's bin).
         long_rb, long_db, long_z = interpolate_peaks(detect_profiles, m, n, cfg.window)
         signed_db = np.where(long_db >= span_length / 2, long_db - span_length, long_db)
         coarse = -signed_db * radar.velocity_resolution_mps(span_length)  # u . v = -dR/dt
-        at = [values_at_frequency(prof, m, long_db * (length / span_length), cfg.window) for prof in profiles]
+        # Eq. (M75): each scatterer's offset from its range bin at a group's centre and its
+        # range rate in bins per chirp, from its sub-bin range and its own Doppler value.
+        group_migration: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = [None] * len(starts)
+        if cfg.range_migration_compensation:
+            rate = -coarse * radar.pri_s / radar.range_resolution_m
+            long_migration = (long_rb - m, rate)
+            group_migration = [
+                (long_rb - m + rate * (s - starts[0] + (length - 1) / 2 - (span_length - 1) / 2), rate) for s in starts
+            ]
+        at = [
+            values_at_frequency(prof, m, long_db * (length / span_length), cfg.window, mig)
+            for prof, mig in zip(profiles, group_migration)
+        ]
         rbs, zs = [a[0] for a in at], [a[1] for a in at]
     else:
         peaks = [interpolate_peaks(prof, m, n, cfg.window) for prof in profiles]
@@ -379,13 +400,17 @@ def _measure_cells(
     # 4. Angles per cell in every group (Eq. 22-24), and on the long group.
     dirs = [estimate_angles(z, array, radar.wavelength_m, cfg.angles).directions for z in zs]
     long_dir = estimate_angles(long_z, array, radar.wavelength_m, cfg.angles).directions if span else None
+    curvature = None
     if span and cfg.line_of_sight_compensation and array.aperture_rank >= 2:
         # A near scatterer's radial velocity changes during the long group: its values, and
         # so its direction, are measured again with that change's quadratic phase removed.
         curvature = _slow_time_curvature(long_dir, coarse, long_rb * radar.range_resolution_m, radar, span_length)
-        if curvature is not None:
-            long_z = _calibrated(cells_at(detect_profiles, m, long_db, cfg.window, curvature), array, tdm_phase)
-            long_dir = estimate_angles(long_z, array, radar.wavelength_m, cfg.angles).directions
+    if span and (curvature is not None or long_migration is not None):
+        # ... and with its range migration's amplitude made even about the group's centre (M75).
+        long_z = _calibrated(
+            cells_at(detect_profiles, m, long_db, cfg.window, curvature, long_migration), array, tdm_phase
+        )
+        long_dir = estimate_angles(long_z, array, radar.wavelength_m, cfg.angles).directions
     clock.lap("angles")
     ok = np.all(np.isfinite(dirs[0]), axis=1)
     for d in dirs[1:] + ([long_dir] if span else []):

@@ -1197,6 +1197,8 @@ class YuanPaperEstimator(_PresetYuan):
         "phase_centre_correction": False,
         "time_alignment": False,
         "span_detection": False,
+        "line_of_sight_compensation": False,
+        "range_migration_compensation": False,
         "carrier_correction": False,
         "sidelobe_margin_db": None,
         "max_fit_loss": None,

@@ -98,6 +98,9 @@ class YuanConfig:
     line_of_sight_compensation: bool = True
     """With ``span_detection``: the long group's values with each cell's quadratic slow-time
     phase removed (see :attr:`CellConfig.line_of_sight_compensation`)."""
+    range_migration_compensation: bool = True
+    """With ``span_detection``: every group's values with each cell's range-migration amplitude
+    made even about the group's centre (see :attr:`CellConfig.range_migration_compensation`)."""
     robust: bool = True
     """Robust fits (RANSAC / least median of squares, then least squares on inliers);
     False: plain least squares over all cells."""
@@ -211,7 +214,8 @@ class YuanConfig:
                 raise ConfigError(f"YuanConfig.{name} must be a positive integer, got {value!r}")
         for name in (
             "phase_centre_correction", "transmitter_correction", "carrier_correction", "time_alignment",
-            "span_detection", "line_of_sight_compensation", "robust", "rate_weighting", "rate_error_shared",
+            "span_detection", "line_of_sight_compensation", "range_migration_compensation", "robust",
+            "rate_weighting", "rate_error_shared",
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"YuanConfig.{name} must be True or False, got {getattr(self, name)!r}")
@@ -299,6 +303,7 @@ class YuanConfig:
             time_alignment=self.time_alignment,
             span_detection=self.span_detection,
             line_of_sight_compensation=self.line_of_sight_compensation,
+            range_migration_compensation=self.range_migration_compensation,
         )
 
     def groups(self, n_chirps: int) -> tuple[int, int]:
