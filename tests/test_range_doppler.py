@@ -324,3 +324,18 @@ def test_values_at_frequency_follow_the_tone_between_groups(small_radar, window)
     assert np.angle(np.exp(1j * (step - expected))) == pytest.approx(0.0, abs=0.02)
     for r, _ in at:
         assert r[0] == pytest.approx(rb[0], abs=0.05)
+
+
+@pytest.mark.parametrize("window", ["none", "hann", "hamming", "blackman"])
+def test_window_response_is_the_windowed_sum(window):
+    """The closed form of |W(delta)| / W(0) (shifted Dirichlet kernels) equals the direct sum
+    of the periodic window's samples, at and between the bins, to rounding."""
+    import scipy.signal
+
+    from radar_odom.dsp.range_doppler import window_response
+
+    n = 512
+    w = np.ones(n) if window == "none" else scipy.signal.get_window(window, n, fftbins=True)
+    delta = np.array([0.0, 0.1, -0.37, 0.5, 0.83, 1.0, -2.3, 7.5])
+    direct = np.abs(np.exp(2j * np.pi * np.outer(delta, np.arange(n)) / n) @ w) / w.sum()
+    assert np.allclose(window_response(window, n, delta), direct, rtol=0, atol=1e-12)

@@ -605,3 +605,45 @@ def test_long_group_direction_of_a_crossing_scatterer():
     assert np.allclose(np.sort(r[near]), np.sort(r2[near2]), atol=1e-4)  # the same cells
     assert np.max(np.abs(compensated[near2])) < bound, compensated[near2]
     assert np.all(np.abs(compensated[near2])[np.argsort(r2[near2])] < np.abs(plain[near])[np.argsort(r[near])] / 4)
+
+
+def _near_cell_error(compensate: bool, range_m: float) -> float:
+    """(fine - a . v_true) [m/s] of one isolated scatterer at ``range_m``, 50 deg off the
+    boresight, seen at 21 m/s along the array's y axis (six far scatterers make the frame
+    estimable); noiseless."""
+    from radar_odom.egomotion.cells import measure_cells
+    from radar_odom.egomotion.translation import combined_phase_difference, resolve_ambiguity
+    from radar_odom.scene import Scatterers, directions
+
+    far = np.array([20, 23.5, 27, 30.5, 34, 37.5])[:, None] * directions(
+        np.deg2rad([-40.0, -20, 0, 15, 35, 50]), np.zeros(6)
+    )
+    pos = np.vstack([range_m * directions(np.deg2rad([50.0]), np.zeros(1)), far])
+    v = np.array([0.0, 21.0, 0.0])
+    frame = simulate_frame(
+        Scatterers(pos, np.ones(len(pos), complex)), ConstantTwistMotion(v, np.zeros(3)),
+        config=SimulationConfig(snr_db=None),
+    )
+    cfg = YuanConfig(window="hann", range_migration_compensation=compensate)
+    u0, u1 = cfg.groups(RADAR.n_chirps)
+    cells = measure_cells(frame, cfg.cells, (u0, u1), cfg.group_length)
+    k = int(np.argmin(np.abs(cells.ranges_m - range_m)))
+    phase = combined_phase_difference(cells.values[0][k : k + 1], cells.values[-1][k : k + 1])
+    fine = resolve_ambiguity(phase, cells.coarse_mps[k : k + 1], RADAR, u1 - u0, cells.wavelengths_m[k : k + 1])[0]
+    return float(fine - cells.effective_directions[k] @ v)
+
+
+def test_range_migration_of_a_near_scatterer():
+    """Docs/method.md, Eq. (M75): a scatterer 3.3 m away closing at 16 m/s moves by 0.55 range
+    bins over the long group, so its amplitude in its range bin rises or falls across the
+    chirps depending on where in the bin it sits; with each channel's slightly different
+    Doppler that turns into a direction error. Swept through one range bin, the cell's
+    residual at the true velocity then spans more than the per-cell model error
+    (``cell_floor_mps``, 3 mm/s; measured -2.6 to +2.8 mm/s); with the migration weights it is
+    within a sixth of it at every position (measured -0.17 to -0.20 mm/s)."""
+    floor = YuanConfig().cell_floor_mps
+    ranges = 3.3 + np.arange(9) * RADAR.range_resolution_m / 8
+    plain = np.array([_near_cell_error(False, r) for r in ranges])
+    weighted = np.array([_near_cell_error(True, r) for r in ranges])
+    assert np.ptp(plain) > floor, plain
+    assert np.max(np.abs(weighted)) < floor / 6, weighted
