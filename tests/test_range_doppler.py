@@ -339,3 +339,29 @@ def test_window_response_is_the_windowed_sum(window):
     delta = np.array([0.0, 0.1, -0.37, 0.5, 0.83, 1.0, -2.3, 7.5])
     direct = np.abs(np.exp(2j * np.pi * np.outer(delta, np.arange(n)) / n) @ w) / w.sum()
     assert np.allclose(window_response(window, n, delta), direct, rtol=0, atol=1e-12)
+
+
+def test_migration_weights_make_a_migrating_tone_even():
+    """Eq. (M75) on a synthetic group: a tone whose amplitude at its range bin is that of a
+    scatterer migrating through the bin, ``|W(delta + s (l - l_c))|``, evaluated off its own
+    Doppler frequency. With the migration weights the windowed, weighted amplitude is even about
+    the group's centre, so the value's phase is exactly that of the centre; without them, or
+    with the rate's sign wrong, it is not."""
+    from radar_odom.dsp.range_doppler import values_at_frequency, window_response
+
+    n_samples, length, m = 512, 64, 10
+    delta, rate, f0 = 0.3, 0.004, 5.2  # bins at the centre, bins per chirp, Doppler bin
+    centred = np.arange(length) - length / 2  # the periodic Hann window's centre
+    tone = window_response("hann", n_samples, delta + rate * centred) * np.exp(-2j * np.pi * f0 * np.arange(length) / length)
+    profiles = np.zeros((2, length, n_samples), dtype=np.complex64)
+    profiles[:, :, m] = tone
+    n = np.array([f0 + 0.4])
+
+    def phase_error(migration):
+        _, z = values_at_frequency(profiles, np.array([m]), n, "hann", migration)
+        centre_phase = 2 * np.pi * (n[0] - f0) * (length / 2) / length
+        return abs(np.angle(z[0, 0] * np.exp(-1j * centre_phase)))
+
+    assert phase_error((np.array([delta]), np.array([rate]))) < 1e-5
+    assert phase_error(None) > 1e-3
+    assert phase_error((np.array([delta]), np.array([-rate]))) > 1e-3

@@ -640,10 +640,13 @@ def test_range_migration_of_a_near_scatterer():
     Doppler that turns into a direction error. Swept through one range bin, the cell's
     residual at the true velocity then spans more than the per-cell model error
     (``cell_floor_mps``, 3 mm/s; measured -2.6 to +2.8 mm/s); with the migration weights it is
-    within a sixth of it at every position (measured -0.17 to -0.20 mm/s)."""
+    within a sixth of it at every position and no longer depends on the position (measured
+    -0.17 to -0.20 mm/s; the spread bounds the short groups' weights too: without them it is
+    0.2 mm/s)."""
     floor = YuanConfig().cell_floor_mps
     ranges = 3.3 + np.arange(9) * RADAR.range_resolution_m / 8
     plain = np.array([_near_cell_error(False, r) for r in ranges])
     weighted = np.array([_near_cell_error(True, r) for r in ranges])
     assert np.ptp(plain) > floor, plain
     assert np.max(np.abs(weighted)) < floor / 6, weighted
+    assert np.ptp(weighted) < 1e-4, weighted

@@ -277,8 +277,11 @@ def cells_at(
     ``-c_k (l - l_c)^2`` about the group's centre l_c (a scatterer whose radial velocity changes
     during the group; docs/method.md, Eq. (M74)). With ``migration`` each chirp is weighted by
     the mirror image of the amplitude the scatterer's range migration gives it in its range bin,
-    ``|W(delta_k - s_k (l - l_c))| / |W(delta_k)|`` (W the fast-time window's response), so that
-    the product of the two is even about the group's centre (docs/method.md, Eq. (M75)).
+    ``|W(delta_k - s_k (l - l_w))|`` about the slow-time window's centre l_w (N / 2 for a
+    periodic window, (N - 1) / 2 without one; W the fast-time window's response, the same window as the
+    slow-time one: ``range_profiles`` must have used ``window``), scaled to a mean of 1 over the
+    group, so that the product of the two is even about the group's centre (docs/method.md,
+    Eq. (M75)).
 
     Parameters
     ----------
@@ -294,7 +297,8 @@ def cells_at(
         Quadratic slow-time phase to remove from each cell [rad per chirp^2]; None: none.
     migration : ((k,) float array, (k,) float array), optional
         Each cell's scatterer's offset from its range bin at the group's centre, ``delta_k``
-        [bins, in (-1/2, 1/2)], and its range rate ``s_k`` [bins per chirp]; None: none.
+        [bins; within 1/2 on the group the sub-bin range was measured on, further on others],
+        and its range rate ``s_k`` [bins per chirp]; None: none.
 
     Returns
     -------
@@ -351,14 +355,26 @@ def window_response(window: WindowName, n: int, offsets: ArrayLike) -> NDArray[n
     return np.abs(total) / (coefficients[window][0] * n)
 
 
+def _window_centre(window: WindowName, n: int) -> float:
+    """Sample about which a periodic window of length n is symmetric, n / 2 ((n - 1) / 2 without
+    one): the time a windowed transform's sub-bin frequency and phase refer to."""
+    return (n - 1) / 2 if window == "none" else n / 2
+
+
 def _migration_weights(
     length: int, n_samples: int, window: WindowName, offset: ArrayLike, rate: ArrayLike
 ) -> NDArray[np.float64]:
-    """(k, length) slow-time weights ``|W(delta_k - s_k (l - l_c))| / |W(delta_k)|`` of Eq. (M75)."""
+    """(k, length) slow-time weights of Eq. (M75): ``|W(delta_k - s_k (l - l_c))|``, each row
+    scaled to a mean of 1 (a row that is zero throughout, a scatterer on a null of W at every
+    chirp, is left at 1). Only their shape matters: a cell's phases and directions do not
+    depend on a positive factor common to its channels."""
     delta = np.asarray(offset, dtype=np.float64)[:, None]
     s = np.asarray(rate, dtype=np.float64)[:, None]
-    centred = (np.arange(length) - (length - 1) / 2)[None]
-    return window_response(window, n_samples, delta - s * centred) / window_response(window, n_samples, delta)
+    centred = (np.arange(length) - _window_centre(window, length))[None]
+    weights = window_response(window, n_samples, delta - s * centred)
+    scale = weights.mean(axis=1, keepdims=True)
+    ok = np.isfinite(scale) & (scale > 0)
+    return np.where(ok, weights / np.where(ok, scale, 1.0), 1.0)
 
 
 def _steering(

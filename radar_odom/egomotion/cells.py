@@ -129,7 +129,9 @@ class CellConfig:
     falls or rises across a group as the scatterer leaves its bin's centre, and with the slightly
     different Doppler of each channel that gives the channels different phases: a direction and
     a phase difference that depend on where the scatterer sits in its range bin (up to 3 mm/s
-    in ``u . v`` at 3 m and 21 m/s)."""
+    in ``u . v`` at 3.3 m and 21 m/s). The long group's values are then measured at each
+    cell's fractional Doppler bin, as with ``line_of_sight_compensation``; a scatterer whose
+    Doppler aliases gets a wrong rate (it is an outlier of the fits anyway)."""
 
     def __post_init__(self) -> None:
         if self.window not in ("none", "hann"):
