@@ -369,7 +369,9 @@ def _measure_cells(
         signed_db = np.where(long_db >= span_length / 2, long_db - span_length, long_db)
         coarse = -signed_db * radar.velocity_resolution_mps(span_length)  # u . v = -dR/dt
         # Eq. (M75): each scatterer's offset from its range bin at a group's centre and its
-        # range rate in bins per chirp, from its sub-bin range and its own Doppler value.
+        # range rate in bins per chirp, from its sub-bin range and its own Doppler value. The
+        # offset moves by the chirps between the long group's centre and group g's (the same
+        # count whichever sample a window is centred on: both centres shift alike).
         group_migration: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = [None] * len(starts)
         if cfg.range_migration_compensation:
             rate = -coarse * radar.pri_s / radar.range_resolution_m
