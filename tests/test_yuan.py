@@ -135,11 +135,14 @@ def test_a_mover_aliased_onto_the_static_pattern_is_caught():
     ev, _ = _errors(r, motion)
     assert r.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev
     # On the first group's coarse bins (the paper's detection) it is the per-cell gate that
-    # catches the mover: without it the error grows.
-    short = YuanEstimator(span_detection=False).process_frame(frame)
+    # catches the mover: without it the error grows (without the leakage weights of (M76),
+    # which here make the mover's cell weigh too little to matter, gate or none).
+    short = YuanEstimator(span_detection=False, leakage_weighting=False).process_frame(frame)
     ev_short = _errors(short, motion)[0]
     assert short.valid and np.all(np.abs(ev_short) < 0.01 * PERIOD_MPS), ev_short
-    loose = YuanEstimator(doppler_gate_mps=10.0, doppler_gate_bins=float("inf"), span_detection=False).process_frame(frame)
+    loose = YuanEstimator(
+        doppler_gate_mps=10.0, doppler_gate_bins=float("inf"), span_detection=False, leakage_weighting=False
+    ).process_frame(frame)
     assert np.max(np.abs(_errors(loose, motion)[0])) > 2 * np.max(np.abs(ev_short))
 
 
@@ -650,3 +653,56 @@ def test_range_migration_of_a_near_scatterer():
     assert np.ptp(plain) > floor, plain
     assert np.max(np.abs(weighted)) < floor / 6, weighted
     assert np.ptp(weighted) < 1e-4, weighted
+
+
+def _leaked_cell(amplitude: float, doppler_bins: float, range_bins: float, phase: float) -> tuple[float, float]:
+    """(fine - a . v_true, predicted leakage std) [m/s] of a cell of ``amplitude`` 15 m away,
+    20 deg off the boresight, beside a unit scatterer ``doppler_bins`` long-group Doppler bins
+    and ``range_bins`` range bins away at relative ``phase``; radar at 21 m/s along y, six far
+    scatterers; noiseless."""
+    from radar_odom.egomotion.cells import measure_cells
+    from radar_odom.egomotion.translation import combined_phase_difference, resolve_ambiguity
+    from radar_odom.scene import Scatterers, directions
+
+    cfg = YuanConfig(window="hann")
+    u0, u1 = cfg.groups(RADAR.n_chirps)
+    v = np.array([0.0, 21.0, 0.0])
+    phi = np.deg2rad(20.0)
+    step = RADAR.velocity_resolution_mps(cfg.cells.span_detection and (u1 - u0 + cfg.group_length))
+    phi_j = np.arcsin(np.sin(phi) + doppler_bins * step / 21.0)
+    far = np.array([30, 33.5, 37, 40.5, 44, 47.5])[:, None] * directions(
+        np.deg2rad([-40.0, -20, 0, 15, 35, 50]), np.zeros(6)
+    )
+    pos = np.vstack([
+        15.0 * directions(np.array([phi]), np.zeros(1)),
+        (15.0 + range_bins * RADAR.range_resolution_m) * directions(np.array([phi_j]), np.zeros(1)),
+        far,
+    ])
+    amps = np.array([amplitude, np.exp(1j * phase)] + [1.0] * 6, complex)
+    frame = simulate_frame(
+        Scatterers(pos, amps), ConstantTwistMotion(v, np.zeros(3)), config=SimulationConfig(snr_db=None)
+    )
+    cells = measure_cells(frame, cfg.cells, (u0, u1), cfg.group_length)
+    near = np.abs(cells.ranges_m - 15.0) < 2 * RADAR.range_resolution_m
+    for u_dot_v in (21.0 * np.sin(phi), 21.0 * np.sin(phi_j)):  # the pair is detected as two cells
+        assert np.any(near & (np.abs(cells.coarse_mps - u_dot_v) < step / 2)), cells.coarse_mps[near]
+    k = int(np.argmin(np.where(near, np.abs(cells.coarse_mps - 21.0 * np.sin(phi)), np.inf)))
+    ph = combined_phase_difference(cells.values[0][k : k + 1], cells.values[-1][k : k + 1])
+    fine = resolve_ambiguity(ph, cells.coarse_mps[k : k + 1], RADAR, u1 - u0, cells.wavelengths_m[k : k + 1])[0]
+    return float(fine - cells.effective_directions[k] @ v), float(cells.leakage_mps[k])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("amplitude, doppler_bins, range_bins", [(0.5, 3.0, 1.0), (0.7, 3.5, 0.5)])
+def test_leakage_of_a_neighbour_predicts_the_cell_error(amplitude, doppler_bins, range_bins):
+    """Docs/method.md, Eq. (M76): a cell beside a stronger scatterer of another Doppler carries
+    that scatterer's tone, whose phase relative to the cell's is arbitrary. Over eight relative
+    phases the spread of the cell's ``u . v`` error is the predicted leakage standard deviation
+    to first order in the leaked amplitude (here 0.3-0.5 of the cell's, so within a factor 1.5;
+    measured: 65 against 58 mm/s and 74 against 76 mm/s), and far above the
+    cell's error without the neighbour (a far scatterer's, well under 1 mm/s)."""
+    out = np.array([_leaked_cell(amplitude, doppler_bins, range_bins, th) for th in np.linspace(0, 2 * np.pi, 8, endpoint=False)])
+    spread = float(np.sqrt(np.mean((out[:, 0] - out[:, 0].mean()) ** 2)))
+    predicted = float(np.median(out[:, 1]))
+    assert spread > 0.02, spread
+    assert predicted / 1.5 < spread < 1.5 * predicted, (spread, predicted)

@@ -32,9 +32,15 @@ from radar_odom.dsp.range_doppler import (
     range_profiles,
     reference_spectrum,
     values_at_frequency,
+    window_response,
 )
 from radar_odom.egomotion.robust import robust_linear_fit
-from radar_odom.egomotion.translation import aperture_effective_directions, locate_scatterers, rotation_arms_m
+from radar_odom.egomotion.translation import (
+    ambiguity_period_mps,
+    aperture_effective_directions,
+    locate_scatterers,
+    rotation_arms_m,
+)
 from radar_odom.errors import ConfigError, DataFormatError, EstimationError
 from radar_odom.frame import Frame
 from radar_odom.radar import SPEED_OF_LIGHT_MPS, RadarConfig
@@ -226,12 +232,17 @@ class DetectedCells:
     rotation_arms_m: NDArray[np.float64]
     """(k, 3) ``b`` with ``u . v`` measured as ``a . v + b . omega`` [m] (zeros without
     ``phase_centre_correction``; see :func:`~radar_odom.egomotion.translation.rotation_arms_m`)."""
+    leakage_mps: NDArray[np.float64]
+    """(k,) standard deviation of the cell's phase-difference ``u . v`` [m/s] that the leakage of
+    every other detection (before the gates) brings at the cell's range-Doppler position, from
+    the window responses and the detections' amplitudes and Doppler values (Eq. (M76),
+    :func:`_leakage_mps`)."""
 
     def __post_init__(self) -> None:
         for name in (
             "range_bins", "doppler_bins", "interpolated_range_bins", "values", "group_directions",
             "coarse_mps", "ranges_m", "wavelengths_m", "directions", "effective_directions",
-            "phase_centre_m", "power", "snr_db", "fit_loss", "group_ranges_m", "rotation_arms_m",
+            "phase_centre_m", "power", "snr_db", "fit_loss", "group_ranges_m", "rotation_arms_m", "leakage_mps",
         ):
             getattr(self, name).setflags(write=False)
 
@@ -391,6 +402,13 @@ def _measure_cells(
         signed_db = _fold_sum([p[1] for p in peaks]) / len(peaks)
         signed_db = np.where(signed_db >= length / 2, signed_db - length, signed_db)
         coarse = -signed_db * radar.velocity_resolution_mps(length)  # u . v = -dR/dt
+    # Eq. (M76): what every detection leaks into every other's values, as a standard deviation
+    # of the phase-difference u . v (the detection group's sub-bin range and Doppler).
+    leakage = _leakage_mps(
+        m, long_rb if span else rbs[0], n, (long_db if span else peaks[0][1]), coarse,
+        np.asarray(det.power[: m.size], dtype=np.float64), radar, detect_length, length,
+        starts[-1] - starts[0], cfg.window,
+    )
     clock.lap("cells")
     # Each TDM channel's slot adds the Doppler phase of its time offset.
     tdm_phase = (
@@ -497,7 +515,58 @@ def _measure_cells(
         fit_loss=loss[ok],
         group_ranges_m=np.stack(group_ranges),
         rotation_arms_m=arms,
+        leakage_mps=leakage[ok],
     )
+
+
+def _leakage_mps(
+    m: NDArray[np.int64], rb: NDArray[np.float64], n: NDArray[np.int64], db: NDArray[np.float64],
+    coarse: NDArray[np.float64], power: NDArray[np.float64], radar: RadarConfig, detect_length: int,
+    length: int, separation: int, window: Literal["none", "hann"],
+) -> NDArray[np.float64]:
+    """(k,) standard deviation [m/s] of each detection's phase-difference ``u . v`` from the
+    leakage of all the others, Eq. (M76) of docs/method.md.
+
+    Detection j (true amplitude ``A_j = sqrt(power_j) / (W_r(rb_j - m_j) W_L(db_j - n_j))``, the
+    peak's power undone by the window's response at its sub-bin offsets) adds to the values of
+    cell k, at k's own sub-bin range and frequency, a tone of relative amplitude
+    ``e_jk = (A_j / A_k) W_r(rb_j - rb_k) W(db_j - db_k)`` (W_r the fast-time window's response,
+    W the slow-time one's on the group's own bins) and of a phase that is random for the
+    purpose. (The response at k's integer bin instead, ``W_r(rb_j - m_k) / W_r(rb_k - m_k)``,
+    larger for neighbours across a bin edge, was measured worse: docs/method.md section 4.14.)
+    Between the two phase-difference groups, ``s`` chirps apart, its phase moves relative to
+    k's by ``alpha = 2 pi dv / P`` (dv its u . v less k's, P the ambiguity period): the phase
+    difference errs by ``e (sin(theta + alpha) - sin theta)``, variance ``e^2 (1 - cos alpha)``
+    rad^2, times ``(P / 2 pi)^2``. On the detection group (the directions' values) the same tone
+    turns k's fitted direction towards j's by at most about ``e`` of their difference, an error
+    ``e dv`` in ``u . v``, half of it in variance over the random phase. Leakage of different
+    detections adds in variance. Without a separate detection group, both use the group.
+    """
+    k = m.size
+    if k < 2:
+        return np.zeros(k)
+    period = float(ambiguity_period_mps(radar, max(int(separation), 1)))
+    # Each detection's own response at its readout, and its true amplitude.
+    own_r = window_response(window, radar.n_samples, rb - m)
+    own_d = window_response(window, detect_length, _wrapped(db - n, detect_length))
+    amp = np.sqrt(np.maximum(power, 0.0)) / np.maximum(own_r * own_d, 1e-12)
+    # (k, j): j's range response at k's sub-bin range, and the Doppler offset in the detection
+    # group's bins.
+    across_r = window_response(window, radar.n_samples, rb[None, :] - rb[:, None])
+    offset = _wrapped(db[None, :] - db[:, None], detect_length)
+    ratio = amp[None, :] * across_r / np.maximum(amp, 1e-30)[:, None]
+    np.fill_diagonal(ratio, 0.0)
+    dv = coarse[None, :] - coarse[:, None]
+    detection = ratio * window_response(window, detect_length, offset)
+    group = ratio * window_response(window, length, offset * (length / detect_length))
+    phase = (period / (2 * np.pi)) ** 2 * np.sum(group**2 * (1 - np.cos(2 * np.pi * dv / period)), axis=1)
+    direction = 0.5 * np.sum((detection * dv) ** 2, axis=1)
+    return np.sqrt(phase + direction)
+
+
+def _wrapped(bins: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """Bin offsets wrapped into [-n / 2, n / 2)."""
+    return (np.asarray(bins, dtype=np.float64) + n / 2) % n - n / 2
 
 
 def _calibrated(

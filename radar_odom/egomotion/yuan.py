@@ -431,7 +431,10 @@ class YuanEstimator:
             fine=fine[keep],
             coarse=coarse[keep],
             wavelengths=wavelengths,
-            weights=self._cell_weights(cells.snr_db[keep], z0.shape[1], radar, sep, wavelengths),
+            weights=self._cell_weights(
+                cells.snr_db[keep], z0.shape[1], radar, sep, wavelengths,
+                cells.leakage_mps[keep] if cfg.leakage_weighting else None,
+            ),
         )
 
     def _alternate_passes(
@@ -637,19 +640,25 @@ class YuanEstimator:
 
     def _cell_weights(
         self, snr_db: NDArray[np.float64], n_channels: int, radar: RadarConfig, sep: int,
-        wavelengths: NDArray[np.float64],
+        wavelengths: NDArray[np.float64], leakage_mps: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Relative weight of each cell's phase-difference ``u . v``, in (0, 1], (k,).
 
         Thermal part: the phase of ``sum_p Z_p(u1) conj(Z_p(u0))`` over n channels at a
         per-channel SNR has variance ``1 / (n SNR)`` [rad^2], times (period / 2 pi)^2 in
-        (m/s)^2 (Eq. 26); plus the per-cell model error ``cell_floor_mps``; the weight is
-        ``floor^2 / (thermal + floor^2)`` (the fit's residuals set the overall scale).
+        (m/s)^2 (Eq. 26); plus the per-cell model error ``cell_floor_mps``; plus, with
+        ``leakage_mps``, the variance of the leakage the cell receives from the other
+        detections (Eq. (M76)). The weight is ``floor^2 / variance``, rescaled to a largest
+        weight of 1 (the fit's residuals set the overall scale).
         """
         period = ambiguity_period_mps(radar, sep, wavelengths)
         snr = 10 ** (np.asarray(snr_db, dtype=np.float64) / 10)
         thermal = (period / (2 * np.pi)) ** 2 / (n_channels * np.maximum(snr, 1.0))
-        return self.config.cell_floor_mps**2 / (thermal + self.config.cell_floor_mps**2)
+        variance = thermal + self.config.cell_floor_mps**2
+        if leakage_mps is None:
+            return self.config.cell_floor_mps**2 / variance
+        weights = self.config.cell_floor_mps**2 / (variance + np.asarray(leakage_mps, dtype=np.float64) ** 2)
+        return weights / float(weights.max()) if weights.size else weights
 
     def _phase_velocity(
         self, phase: NDArray[np.float64], fine: NDArray[np.float64],
@@ -1209,4 +1218,5 @@ class YuanPaperEstimator(_PresetYuan):
         "max_rate_radps": None,
         "rate_weighting": False,
         "rate_error_shared": False,
+        "leakage_weighting": False,
     }

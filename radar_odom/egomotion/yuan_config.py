@@ -166,6 +166,11 @@ class YuanConfig:
     cell's SNR it sets the cell's relative weight (modelling errors dominate at 20 dB, so a
     floor well above the thermal part keeps strong cells, often several scatterers, from
     dominating)."""
+    leakage_weighting: bool = True
+    """Add to each cell's variance that of the leakage it receives from every other detection
+    (:attr:`~radar_odom.egomotion.cells.DetectedCells.leakage_mps`, docs/method.md Eq. (M76)):
+    a cell beside a strong scatterer of another Doppler carries that scatterer's tone in its
+    values. False: the thermal-plus-floor weights alone."""
     rate_weighting: bool = True
     """Weight the cells' ``u . v`` by a variance that grows with the square of each cell's
     direction rate ``|v_perp| / R`` (its scatterers cross the beam during the chirp groups;
@@ -215,7 +220,7 @@ class YuanConfig:
         for name in (
             "phase_centre_correction", "transmitter_correction", "carrier_correction", "time_alignment",
             "span_detection", "line_of_sight_compensation", "range_migration_compensation", "robust",
-            "rate_weighting", "rate_error_shared",
+            "rate_weighting", "rate_error_shared", "leakage_weighting",
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"YuanConfig.{name} must be True or False, got {getattr(self, name)!r}")
