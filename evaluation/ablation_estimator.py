@@ -26,7 +26,7 @@ VARIANTS: list[tuple[str, dict]] = [
     ("detection on the first group (paper), not the long group", {"span_detection": False}),
     ("no line-of-sight compensation of the long group (M74)", {"line_of_sight_compensation": False}),
     ("no range-migration weights (M75)", {"range_migration_compensation": False}),
-    ("no leakage weights (M76)", {"leakage_weighting": False}),
+    ("with leakage weights (M76; off by default)", {"leakage_weighting": True}),
     ("Eq. 24 angle cost (phase pinned to element 0)", {"angle_cost": "eq24"}),
     ("no carrier (residual video phase) correction", {"carrier_correction": False}),
     ("no phase-centre correction", {"phase_centre_correction": False}),

@@ -135,14 +135,11 @@ def test_a_mover_aliased_onto_the_static_pattern_is_caught():
     ev, _ = _errors(r, motion)
     assert r.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev
     # On the first group's coarse bins (the paper's detection) it is the per-cell gate that
-    # catches the mover: without it the error grows (without the leakage weights of (M76),
-    # which here make the mover's cell weigh too little to matter, gate or none).
-    short = YuanEstimator(span_detection=False, leakage_weighting=False).process_frame(frame)
+    # catches the mover: without it the error grows.
+    short = YuanEstimator(span_detection=False).process_frame(frame)
     ev_short = _errors(short, motion)[0]
     assert short.valid and np.all(np.abs(ev_short) < 0.01 * PERIOD_MPS), ev_short
-    loose = YuanEstimator(
-        doppler_gate_mps=10.0, doppler_gate_bins=float("inf"), span_detection=False, leakage_weighting=False
-    ).process_frame(frame)
+    loose = YuanEstimator(doppler_gate_mps=10.0, doppler_gate_bins=float("inf"), span_detection=False).process_frame(frame)
     assert np.max(np.abs(_errors(loose, motion)[0])) > 2 * np.max(np.abs(ev_short))
 
 
@@ -664,7 +661,7 @@ def _leaked_cell(amplitude: float, doppler_bins: float, range_bins: float, phase
     from radar_odom.egomotion.translation import combined_phase_difference, resolve_ambiguity
     from radar_odom.scene import Scatterers, directions
 
-    cfg = YuanConfig(window="hann")
+    cfg = YuanConfig(window="hann", leakage_weighting=True)
     u0, u1 = cfg.groups(RADAR.n_chirps)
     v = np.array([0.0, 21.0, 0.0])
     phi = np.deg2rad(20.0)

@@ -138,12 +138,17 @@ class CellConfig:
     in ``u . v`` at 3.3 m and 21 m/s). The long group's values are then measured at each
     cell's fractional Doppler bin, as with ``line_of_sight_compensation``; a scatterer whose
     Doppler aliases gets a wrong rate (it is an outlier of the fits anyway)."""
+    leakage: bool = False
+    """Compute :attr:`DetectedCells.leakage_mps`, the standard deviation of each cell's
+    phase-difference ``u . v`` that the other detections' leakage brings (docs/method.md,
+    Eq. (M76); a k x k computation over the detections, about 5 ms at 50 and a few hundred
+    at 400 on this project's machine). Otherwise ``leakage_mps`` is None."""
 
     def __post_init__(self) -> None:
         if self.window not in ("none", "hann"):
             raise ConfigError(f"CellConfig.window must be one of none, hann, got {self.window!r}")
         for name in ("phase_centre_correction", "transmitter_correction", "carrier_correction", "time_alignment",
-                     "span_detection", "line_of_sight_compensation", "range_migration_compensation"):
+                     "span_detection", "line_of_sight_compensation", "range_migration_compensation", "leakage"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"CellConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.detection not in ("reference", "summed-os"):
@@ -232,11 +237,11 @@ class DetectedCells:
     rotation_arms_m: NDArray[np.float64]
     """(k, 3) ``b`` with ``u . v`` measured as ``a . v + b . omega`` [m] (zeros without
     ``phase_centre_correction``; see :func:`~radar_odom.egomotion.translation.rotation_arms_m`)."""
-    leakage_mps: NDArray[np.float64]
+    leakage_mps: NDArray[np.float64] | None
     """(k,) standard deviation of the cell's phase-difference ``u . v`` [m/s] that the leakage of
     every other detection (before the gates) brings at the cell's range-Doppler position, from
     the window responses and the detections' amplitudes and Doppler values (Eq. (M76),
-    :func:`_leakage_mps`)."""
+    :func:`_leakage_mps`); None unless :attr:`CellConfig.leakage`."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -244,7 +249,8 @@ class DetectedCells:
             "coarse_mps", "ranges_m", "wavelengths_m", "directions", "effective_directions",
             "phase_centre_m", "power", "snr_db", "fit_loss", "group_ranges_m", "rotation_arms_m", "leakage_mps",
         ):
-            getattr(self, name).setflags(write=False)
+            if getattr(self, name) is not None:
+                getattr(self, name).setflags(write=False)
 
     def __len__(self) -> int:
         return int(self.range_bins.shape[0])
@@ -408,7 +414,7 @@ def _measure_cells(
         m, long_rb if span else rbs[0], n, (long_db if span else peaks[0][1]), coarse,
         np.asarray(det.power[: m.size], dtype=np.float64), radar, detect_length, length,
         starts[-1] - starts[0], cfg.window,
-    )
+    ) if cfg.leakage else None
     clock.lap("cells")
     # Each TDM channel's slot adds the Doppler phase of its time offset.
     tdm_phase = (
@@ -515,7 +521,7 @@ def _measure_cells(
         fit_loss=loss[ok],
         group_ranges_m=np.stack(group_ranges),
         rotation_arms_m=arms,
-        leakage_mps=leakage[ok],
+        leakage_mps=None if leakage is None else leakage[ok],
     )
 
 

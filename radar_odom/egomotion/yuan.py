@@ -433,7 +433,7 @@ class YuanEstimator:
             wavelengths=wavelengths,
             weights=self._cell_weights(
                 cells.snr_db[keep], z0.shape[1], radar, sep, wavelengths,
-                cells.leakage_mps[keep] if cfg.leakage_weighting else None,
+                cells.leakage_mps[keep] if cfg.leakage_weighting and cells.leakage_mps is not None else None,
             ),
         )
 

@@ -166,11 +166,13 @@ class YuanConfig:
     cell's SNR it sets the cell's relative weight (modelling errors dominate at 20 dB, so a
     floor well above the thermal part keeps strong cells, often several scatterers, from
     dominating)."""
-    leakage_weighting: bool = True
+    leakage_weighting: bool = False
     """Add to each cell's variance that of the leakage it receives from every other detection
     (:attr:`~radar_odom.egomotion.cells.DetectedCells.leakage_mps`, docs/method.md Eq. (M76)):
     a cell beside a strong scatterer of another Doppler carries that scatterer's tone in its
-    values. False: the thermal-plus-floor weights alone."""
+    values. Off by default: on the full main job it lowered ``sequence_105``'s velocity NEES
+    (5.6 -> 3.7) but raised ``scene1``'s vx APE above Kellner's (0.030 -> 0.042 m/s) and
+    ``scene2``'s NEES (4.4 -> 7.0); see docs/method.md section 4.14."""
     rate_weighting: bool = True
     """Weight the cells' ``u . v`` by a variance that grows with the square of each cell's
     direction rate ``|v_perp| / R`` (its scatterers cross the beam during the chirp groups;
@@ -309,6 +311,7 @@ class YuanConfig:
             span_detection=self.span_detection,
             line_of_sight_compensation=self.line_of_sight_compensation,
             range_migration_compensation=self.range_migration_compensation,
+            leakage=self.leakage_weighting,
         )
 
     def groups(self, n_chirps: int) -> tuple[int, int]:
