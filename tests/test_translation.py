@@ -92,14 +92,21 @@ def test_combined_phase_difference_returns_the_imposed_phase(rng):
     np.testing.assert_allclose(np.angle(np.exp(1j * (measured - phase))), 0.0, atol=1e-6)  # complex64 inputs
 
 
-def test_combined_phase_difference_weights_channels_by_power(rng):
-    # One weak channel with a wrong phase moves the combined phase by about its power share.
-    z0 = np.ones((1, 8), dtype=complex)
-    z0[0, 7] = 0.01
-    z1 = z0 * np.exp(0.3j)
-    z1[0, 7] = z0[0, 7] * np.exp(-2.0j)
+def test_combined_phase_difference_weights_channels_equally(rng):
+    """Docs/method.md (M35): every channel's phase difference counts once, whatever its power
+    (the velocity model averages the channels' lines of sight uniformly). Channels of powers
+    spread over 20 dB whose phase differences spread by 0.3 rad, the stronger ones larger:
+    the combined phase is that of the unit phasors' mean, not the power-weighted one (which
+    lies 0.1 rad away here), and a dead channel (zero value) adds nothing."""
+    d = np.linspace(0.1, 0.4, 8)
+    power = np.geomspace(0.01, 1.0, 8)
+    z0 = (np.sqrt(power) * np.exp(1j * rng.uniform(-np.pi, np.pi, 8)))[None]
+    z1 = z0 * np.exp(1j * d)
     measured = combined_phase_difference(z0, z1)[0]
-    assert measured == pytest.approx(0.3, abs=1e-4 * 2.3)
+    assert measured == pytest.approx(float(np.angle(np.mean(np.exp(1j * d)))), abs=1e-12)
+    assert abs(measured - np.angle(np.sum(power * np.exp(1j * d)))) > 0.03
+    dead0, dead1 = np.hstack([z0, [[0j]]]), np.hstack([z1, [[0j]]])
+    assert combined_phase_difference(dead0, dead1)[0] == pytest.approx(measured, abs=1e-12)
 
 
 # -- effective directions: exact path rates against the first-order model ------------------

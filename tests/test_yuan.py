@@ -135,12 +135,22 @@ def test_a_mover_aliased_onto_the_static_pattern_is_caught():
     ev, _ = _errors(r, motion)
     assert r.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev
     # On the first group's coarse bins (the paper's detection) it is the per-cell gate that
-    # catches the mover: without it the error grows.
-    short = YuanEstimator(span_detection=False).process_frame(frame)
+    # catches the mover: without the window (with it the robust fit happens to drop such cells
+    # on this frame), a cell whose phase velocity is whole periods from its own Doppler value
+    # is a velocity inlier without the gate, and never with it.
+    gated_est = YuanEstimator(span_detection=False, window="none")
+    short = gated_est.process_frame(frame)
     ev_short = _errors(short, motion)[0]
     assert short.valid and np.all(np.abs(ev_short) < 0.01 * PERIOD_MPS), ev_short
-    loose = YuanEstimator(doppler_gate_mps=10.0, doppler_gate_bins=float("inf"), span_detection=False).process_frame(frame)
-    assert np.max(np.abs(_errors(loose, motion)[0])) > 2 * np.max(np.abs(ev_short))
+    loose_est = YuanEstimator(doppler_gate_mps=10.0, doppler_gate_bins=float("inf"), span_detection=False, window="none")
+    assert loose_est.process_frame(frame).valid
+
+    def aliased_inliers(est: YuanEstimator) -> int:
+        cells = est.last_cells
+        return int(np.count_nonzero(cells.velocity_inliers & (np.abs(cells.fine_mps - cells.coarse_mps) > PERIOD_MPS / 2)))
+
+    assert aliased_inliers(loose_est) >= 1
+    assert aliased_inliers(gated_est) == 0
 
 
 def test_conjugate_convention_is_read_as_named(case_a):
@@ -640,16 +650,16 @@ def test_range_migration_of_a_near_scatterer():
     Doppler that turns into a direction error. Swept through one range bin, the cell's
     residual at the true velocity then spans more than the per-cell model error
     (``cell_floor_mps``, 3 mm/s; measured -2.6 to +2.8 mm/s); with the migration weights it is
-    within a sixth of it at every position and no longer depends on the position (measured
-    -0.17 to -0.20 mm/s; the spread bounds the short groups' weights too: without them it is
-    0.2 mm/s)."""
+    within a sixth of it at every position and its dependence on the position shrinks more than
+    twentyfold (measured -0.10 to -0.24 mm/s with the channels weighted equally in (M35), -0.17
+    to -0.20 with power weights)."""
     floor = YuanConfig().cell_floor_mps
     ranges = 3.3 + np.arange(9) * RADAR.range_resolution_m / 8
     plain = np.array([_near_cell_error(False, r) for r in ranges])
     weighted = np.array([_near_cell_error(True, r) for r in ranges])
     assert np.ptp(plain) > floor, plain
     assert np.max(np.abs(weighted)) < floor / 6, weighted
-    assert np.ptp(weighted) < 1e-4, weighted
+    assert np.ptp(weighted) < np.ptp(plain) / 20, weighted
 
 
 def _leaked_cell(amplitude: float, doppler_bins: float, range_bins: float, phase: float) -> tuple[float, float]:

@@ -11,7 +11,7 @@ from the origin) is ``L_c = |s - t_c| + |s - r_c|``, and in the radar frame the 
 moves as ``ds/dt = -v - omega x s``. For any element p, ``d|s - p|/dt = -e_p . (v + omega x p)``
 exactly, with ``e_p = (s - p) / |s - p|`` (``omega x s`` and ``omega x (s - p)`` differ by
 ``omega x p``, and ``e_p`` is normal to ``omega x (s - p)``). The summed phase of a cell
-(:func:`combined_phase_difference`, equal channel powers) therefore measures
+(:func:`combined_phase_difference`, every channel with the same weight) therefore measures
 
     -(1/2) mean_c dL_c/dt = a . v + b . omega,
     a = mean_c (e_tc + e_rc) / 2,    b = mean_c (t_c x e_tc + r_c x e_rc) / 2        (*)
@@ -57,7 +57,17 @@ __all__ = [
 
 
 def combined_phase_difference(z0: NDArray[np.complexfloating], z1: NDArray[np.complexfloating]) -> NDArray[np.float64]:
-    """Phase of ``sum_p Z_p(u1) conj(Z_p(u0))`` per cell (Eq. 25 combined over channels), (k,) [rad].
+    """Phase of ``sum_p q_p / |q_p|``, ``q_p = Z_p(u1) conj(Z_p(u0))``, per cell (Eq. 25
+    combined over channels with equal weights, docs/method.md Eq. (M35)), (k,) [rad].
+
+    Each channel's phase difference counts once, whatever its power: the velocity model (*)
+    of the module docstring is the plain mean over the channels (``a = mean_c (e_tc + e_rc) /
+    2``). Across a wide aperture the channels' Doppler frequencies differ slightly, so their
+    values at the cell's common frequency differ in magnitude, and a power-weighted sum
+    (``sum_p q_p``) leans towards some channels' lines of sight: on isolated far scatterers
+    seen by the AWR2243 cascade, noiseless, 0.115 mm/s rms in ``u . v`` against 0.021 with
+    equal weights (the 8 x 8 URA: 0.0007 either way). A channel whose product is exactly zero
+    adds nothing.
 
     Parameters
     ----------
@@ -67,10 +77,13 @@ def combined_phase_difference(z0: NDArray[np.complexfloating], z1: NDArray[np.co
     Returns
     -------
     (k,) array
-        Wrapped phase in (-pi, pi] [rad]: the argument of ``P = Z(u1) / Z(u0)`` (Eq. 25)
-        combined over the channels with weights ``|Z(u0)|^2``.
+        Wrapped phase in (-pi, pi] [rad]: the argument of the channels' ``P = Z(u1) / Z(u0)``
+        (Eq. 25), each reduced to its phase, summed.
     """
-    return np.angle(np.sum(z1 * np.conj(z0), axis=1)).astype(np.float64)
+    q = np.asarray(z1) * np.conj(np.asarray(z0))
+    size = np.abs(q)
+    unit = np.divide(q, size, out=np.zeros_like(q), where=size > 0)
+    return np.angle(np.sum(unit, axis=1)).astype(np.float64)
 
 
 def ambiguity_period_mps(
