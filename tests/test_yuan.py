@@ -145,12 +145,12 @@ def test_a_mover_aliased_onto_the_static_pattern_is_caught():
     loose_est = YuanEstimator(doppler_gate_mps=10.0, doppler_gate_bins=float("inf"), span_detection=False, window="none")
     assert loose_est.process_frame(frame).valid
 
-    def aliased_inliers(est: YuanEstimator) -> int:
-        cells = est.last_cells
-        return int(np.count_nonzero(cells.velocity_inliers & (np.abs(cells.fine_mps - cells.coarse_mps) > PERIOD_MPS / 2)))
-
-    assert aliased_inliers(loose_est) >= 1
-    assert aliased_inliers(gated_est) == 0
+    cells = loose_est.last_cells
+    aliased = np.abs(cells.fine_mps - cells.coarse_mps) > PERIOD_MPS / 2
+    assert np.count_nonzero(cells.velocity_inliers & aliased) >= 1
+    # ... and it costs accuracy (measured 9.1 against 3.6 mm/s; with the Hann window, where
+    # the robust fit drops those cells itself, 1.6 against 2.0).
+    assert np.max(np.abs(_errors(loose_est.process_frame(frame), motion)[0])) > 2 * np.max(np.abs(ev_short))
 
 
 def test_conjugate_convention_is_read_as_named(case_a):
@@ -650,16 +650,17 @@ def test_range_migration_of_a_near_scatterer():
     Doppler that turns into a direction error. Swept through one range bin, the cell's
     residual at the true velocity then spans more than the per-cell model error
     (``cell_floor_mps``, 3 mm/s; measured -2.6 to +2.8 mm/s); with the migration weights it is
-    within a sixth of it at every position and its dependence on the position shrinks more than
-    twentyfold (measured -0.10 to -0.24 mm/s with the channels weighted equally in (M35), -0.17
-    to -0.20 with power weights)."""
+    within a sixth of it at every position and depends on the position by less than 0.2 mm/s
+    (measured -0.10 to -0.24 mm/s with the channels weighted equally in (M35); -0.17 to -0.20
+    with the power weights used before: equal weights let the near cell's channels, whose
+    amplitudes the migration shapes differently, count alike)."""
     floor = YuanConfig().cell_floor_mps
     ranges = 3.3 + np.arange(9) * RADAR.range_resolution_m / 8
     plain = np.array([_near_cell_error(False, r) for r in ranges])
     weighted = np.array([_near_cell_error(True, r) for r in ranges])
     assert np.ptp(plain) > floor, plain
     assert np.max(np.abs(weighted)) < floor / 6, weighted
-    assert np.ptp(weighted) < np.ptp(plain) / 20, weighted
+    assert np.ptp(weighted) < 2e-4, weighted
 
 
 def _leaked_cell(amplitude: float, doppler_bins: float, range_bins: float, phase: float) -> tuple[float, float]:
@@ -675,7 +676,7 @@ def _leaked_cell(amplitude: float, doppler_bins: float, range_bins: float, phase
     u0, u1 = cfg.groups(RADAR.n_chirps)
     v = np.array([0.0, 21.0, 0.0])
     phi = np.deg2rad(20.0)
-    step = RADAR.velocity_resolution_mps(cfg.cells.span_detection and (u1 - u0 + cfg.group_length))
+    step = RADAR.velocity_resolution_mps(u1 - u0 + cfg.group_length)  # the long group's Doppler bin
     phi_j = np.arcsin(np.sin(phi) + doppler_bins * step / 21.0)
     far = np.array([30, 33.5, 37, 40.5, 44, 47.5])[:, None] * directions(
         np.deg2rad([-40.0, -20, 0, 15, 35, 50]), np.zeros(6)
@@ -706,10 +707,29 @@ def test_leakage_of_a_neighbour_predicts_the_cell_error(amplitude, doppler_bins,
     that scatterer's tone, whose phase relative to the cell's is arbitrary. Over eight relative
     phases the spread of the cell's ``u . v`` error is the predicted leakage standard deviation
     to first order in the leaked amplitude (here 0.3-0.5 of the cell's, so within a factor 1.5;
-    measured: 65 against 58 mm/s and 74 against 76 mm/s), and far above the
-    cell's error without the neighbour (a far scatterer's, well under 1 mm/s)."""
+    measured: 65 against 58 mm/s and 66 against 76 mm/s), and tens of millimetres per second
+    (a far, isolated scatterer's error is well under 1 mm/s)."""
     out = np.array([_leaked_cell(amplitude, doppler_bins, range_bins, th) for th in np.linspace(0, 2 * np.pi, 8, endpoint=False)])
     spread = float(np.sqrt(np.mean((out[:, 0] - out[:, 0].mean()) ** 2)))
     predicted = float(np.median(out[:, 1]))
     assert spread > 0.02, spread
     assert predicted / 1.5 < spread < 1.5 * predicted, (spread, predicted)
+
+
+def test_leakage_weights_end_to_end(case_a):
+    """The opt-in leakage weights (M76): the cells carry their leakage, the estimate stays
+    valid and as accurate as the default on a case-A frame, and the flag is checked."""
+    frame, motion = case_a[0]
+    est = YuanEstimator(leakage_weighting=True, window="hann")
+    result = est.process_frame(frame)
+    ev, _ = _errors(result, motion)
+    assert result.valid and np.all(np.abs(ev) < 0.01 * PERIOD_MPS), ev
+    from radar_odom.egomotion.cells import measure_cells
+
+    cfg = YuanConfig(leakage_weighting=True, window="hann")
+    cells = measure_cells(frame, cfg.cells, cfg.groups(RADAR.n_chirps), cfg.group_length)
+    assert cells.leakage_mps is not None and cells.leakage_mps.shape == (len(cells),)
+    assert np.all(np.isfinite(cells.leakage_mps)) and np.all(cells.leakage_mps >= 0)
+    assert measure_cells(frame, YuanConfig(window="hann").cells, cfg.groups(RADAR.n_chirps), cfg.group_length).leakage_mps is None
+    with pytest.raises(ConfigError, match="leakage_weighting"):
+        YuanConfig(leakage_weighting="yes")

@@ -141,8 +141,9 @@ class CellConfig:
     leakage: bool = False
     """Compute :attr:`DetectedCells.leakage_mps`, the standard deviation of each cell's
     phase-difference ``u . v`` that the other detections' leakage brings (docs/method.md,
-    Eq. (M76); a k x k computation over the detections, about 5 ms at 50 and a few hundred
-    at 400 on this project's machine). Otherwise ``leakage_mps`` is None."""
+    Eq. (M76); a k x k computation over the detections, about 5 ms at 50 and 0.1-0.4 s at 400
+    on this project's shared machine; with two or more chirp groups only). Otherwise
+    ``leakage_mps`` is None."""
 
     def __post_init__(self) -> None:
         if self.window not in ("none", "hann"):
@@ -237,7 +238,7 @@ class DetectedCells:
     rotation_arms_m: NDArray[np.float64]
     """(k, 3) ``b`` with ``u . v`` measured as ``a . v + b . omega`` [m] (zeros without
     ``phase_centre_correction``; see :func:`~radar_odom.egomotion.translation.rotation_arms_m`)."""
-    leakage_mps: NDArray[np.float64] | None
+    leakage_mps: NDArray[np.float64] | None = None
     """(k,) standard deviation of the cell's phase-difference ``u . v`` [m/s] that the leakage of
     every other detection (before the gates) brings at the cell's range-Doppler position, from
     the window responses and the detections' amplitudes and Doppler values (Eq. (M76),
@@ -414,7 +415,7 @@ def _measure_cells(
         m, long_rb if span else rbs[0], n, (long_db if span else peaks[0][1]), coarse,
         np.asarray(det.power[: m.size], dtype=np.float64), radar, detect_length, length,
         starts[-1] - starts[0], cfg.window,
-    ) if cfg.leakage else None
+    ) if cfg.leakage and len(starts) > 1 else None
     clock.lap("cells")
     # Each TDM channel's slot adds the Doppler phase of its time offset.
     tdm_phase = (
@@ -547,11 +548,16 @@ def _leakage_mps(
     turns k's fitted direction towards j's by at most about ``e`` of their difference, an error
     ``e dv`` in ``u . v``, half of it in variance over the random phase. Leakage of different
     detections adds in variance. Without a separate detection group, both use the group.
+    The relative amplitude is capped at 1 (a weak cell beside a strong one, common without a
+    window, is then as uncertain as a cell holding two equal tones: the first-order model
+    says nothing beyond that). The detections are those the cells come from: the first
+    ``max_detections`` after the dynamic-range cut (and, without a window, the sidelobe
+    suppression), before the angle and beam-fit gates.
     """
     k = m.size
     if k < 2:
         return np.zeros(k)
-    period = float(ambiguity_period_mps(radar, max(int(separation), 1)))
+    period = float(ambiguity_period_mps(radar, int(separation)))
     # Each detection's own response at its readout, and its true amplitude.
     own_r = window_response(window, radar.n_samples, rb - m)
     own_d = window_response(window, detect_length, _wrapped(db - n, detect_length))
@@ -563,8 +569,8 @@ def _leakage_mps(
     ratio = amp[None, :] * across_r / np.maximum(amp, 1e-30)[:, None]
     np.fill_diagonal(ratio, 0.0)
     dv = coarse[None, :] - coarse[:, None]
-    detection = ratio * window_response(window, detect_length, offset)
-    group = ratio * window_response(window, length, offset * (length / detect_length))
+    detection = np.minimum(ratio * window_response(window, detect_length, offset), 1.0)
+    group = np.minimum(ratio * window_response(window, length, offset * (length / detect_length)), 1.0)
     phase = (period / (2 * np.pi)) ** 2 * np.sum(group**2 * (1 - np.cos(2 * np.pi * dv / period)), axis=1)
     direction = 0.5 * np.sum((detection * dv) ** 2, axis=1)
     return np.sqrt(phase + direction)

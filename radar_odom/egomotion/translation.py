@@ -67,7 +67,9 @@ def combined_phase_difference(z0: NDArray[np.complexfloating], z1: NDArray[np.co
     (``sum_p q_p``) leans towards some channels' lines of sight: on isolated far scatterers
     seen by the AWR2243 cascade, noiseless, 0.115 mm/s rms in ``u . v`` against 0.021 with
     equal weights (the 8 x 8 URA: 0.0007 either way). A channel whose product is exactly zero
-    adds nothing.
+    adds nothing; a non-finite value makes the cell's phase NaN. The price: a weak channel
+    with a corrupted phase now counts as much as a strong one (a dead channel is left out
+    before, :func:`~radar_odom.egomotion.cells._drop_dead_channels`).
 
     Parameters
     ----------
@@ -81,8 +83,10 @@ def combined_phase_difference(z0: NDArray[np.complexfloating], z1: NDArray[np.co
         (Eq. 25), each reduced to its phase, summed.
     """
     q = np.asarray(z1) * np.conj(np.asarray(z0))
+    q = q.astype(np.result_type(q.dtype, np.complex64), copy=False)
     size = np.abs(q)
     unit = np.divide(q, size, out=np.zeros_like(q), where=size > 0)
+    unit[~np.isfinite(q)] = np.nan
     return np.angle(np.sum(unit, axis=1)).astype(np.float64)
 
 

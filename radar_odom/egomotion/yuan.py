@@ -644,12 +644,13 @@ class YuanEstimator:
     ) -> NDArray[np.float64]:
         """Relative weight of each cell's phase-difference ``u . v``, in (0, 1], (k,).
 
-        Thermal part: the phase of ``sum_p Z_p(u1) conj(Z_p(u0))`` over n channels at a
-        per-channel SNR has variance ``1 / (n SNR)`` [rad^2], times (period / 2 pi)^2 in
+        Thermal part: the combined phase of Eq. (M35) over n channels at a per-channel SNR
+        (equal for all channels) has variance ``1 / (n SNR)`` [rad^2], times (period / 2 pi)^2 in
         (m/s)^2 (Eq. 26); plus the per-cell model error ``cell_floor_mps``; plus, with
         ``leakage_mps``, the variance of the leakage the cell receives from the other
-        detections (Eq. (M76)). The weight is ``floor^2 / variance``, rescaled to a largest
-        weight of 1 (the fit's residuals set the overall scale).
+        detections (Eq. (M76)). The weight is ``floor^2 / variance`` (the fit's residuals set
+        the overall scale; the linear arrays' plane test reads ``floor^2 / w_k`` as each cell's
+        variance, so the weights are not rescaled).
         """
         period = ambiguity_period_mps(radar, sep, wavelengths)
         snr = 10 ** (np.asarray(snr_db, dtype=np.float64) / 10)
@@ -657,8 +658,7 @@ class YuanEstimator:
         variance = thermal + self.config.cell_floor_mps**2
         if leakage_mps is None:
             return self.config.cell_floor_mps**2 / variance
-        weights = self.config.cell_floor_mps**2 / (variance + np.asarray(leakage_mps, dtype=np.float64) ** 2)
-        return weights / float(weights.max()) if weights.size else weights
+        return self.config.cell_floor_mps**2 / (variance + np.asarray(leakage_mps, dtype=np.float64) ** 2)
 
     def _phase_velocity(
         self, phase: NDArray[np.float64], fine: NDArray[np.float64],

@@ -170,7 +170,8 @@ class YuanConfig:
     """Add to each cell's variance that of the leakage it receives from every other detection
     (:attr:`~radar_odom.egomotion.cells.DetectedCells.leakage_mps`, docs/method.md Eq. (M76)):
     a cell beside a strong scatterer of another Doppler carries that scatterer's tone in its
-    values. Off by default: on the full main job it lowered ``sequence_105``'s velocity NEES
+    values. Off by default: on the full main job (at c0a4bfd, before the channels were
+    combined with equal weights in Eq. (M35)) it lowered ``sequence_105``'s velocity NEES
     (5.6 -> 3.7) but raised ``scene1``'s vx APE above Kellner's (0.030 -> 0.042 m/s) and
     ``scene2``'s NEES (4.4 -> 7.0); see docs/method.md section 4.14."""
     rate_weighting: bool = True
