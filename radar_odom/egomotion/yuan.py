@@ -433,7 +433,7 @@ class YuanEstimator:
             wavelengths=wavelengths,
             weights=self._cell_weights(
                 cells.snr_db[keep], z0.shape[1], radar, sep, wavelengths,
-                cells.leakage_mps[keep] if cfg.leakage_weighting and cells.leakage_mps is not None else None,
+                None if cells.leakage_mps is None else cells.leakage_mps[keep],  # set with leakage_weighting
             ),
         )
 
@@ -655,10 +655,8 @@ class YuanEstimator:
         period = ambiguity_period_mps(radar, sep, wavelengths)
         snr = 10 ** (np.asarray(snr_db, dtype=np.float64) / 10)
         thermal = (period / (2 * np.pi)) ** 2 / (n_channels * np.maximum(snr, 1.0))
-        variance = thermal + self.config.cell_floor_mps**2
-        if leakage_mps is None:
-            return self.config.cell_floor_mps**2 / variance
-        return self.config.cell_floor_mps**2 / (variance + np.asarray(leakage_mps, dtype=np.float64) ** 2)
+        leakage2 = 0.0 if leakage_mps is None else np.asarray(leakage_mps, dtype=np.float64) ** 2
+        return self.config.cell_floor_mps**2 / (thermal + self.config.cell_floor_mps**2 + leakage2)
 
     def _phase_velocity(
         self, phase: NDArray[np.float64], fine: NDArray[np.float64],
