@@ -536,6 +536,83 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     ev.set_defaults(handler=_cmd_evaluate)
 
 
+def _finite_float(text: str) -> float:
+    import math
+
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def _add_odometry_parser(sub: argparse._SubParsersAction) -> None:
+    od = sub.add_parser(
+        "odometry",
+        help="online odometry on a recording of radar detections (RadarScenes sequence folder)",
+        description="Run the online Doppler odometry of every radar of a recording through one twist "
+        "filter (docs/real_recordings.md) and write trajectory.tum (+ .cov), estimates.jsonl, "
+        "ground_truth.tum, results.json (APE, RPE, KITTI drift, yaw-rate error, run time, memory) and "
+        "trajectory.png into --out. The ground truth is used for the metrics only.",
+    )
+    od.add_argument("input", metavar="INPUT", help="a RadarScenes sequence folder (scenes.json, radar_data.h5)")
+    od.add_argument("--mountings", default=None, metavar="FILE", help="sensors.json to use (default: the data set's)")
+    od.add_argument(
+        "--method", default="doppler", choices=["doppler"],
+        help="per-scan estimator: doppler (RANSAC on each scan's Doppler profile; the only one for detections)",
+    )
+    od.add_argument(
+        "--fusion", default="ekf", choices=["ekf"], help="back end: ekf (the causal twist filter; default)"
+    )
+    od.add_argument("--start", type=_finite_float, default=None, metavar="S", help="first scan time [s]")
+    od.add_argument("--duration", type=_positive_float, default=None, metavar="D", help="span [s] (default: to the end)")
+    od.add_argument(
+        "--cornering-compliance", type=float, default=0.0, metavar="D",
+        help="the vehicle's rear-axle cornering compliance [rad per m/s^2] (default 0: no slip model)",
+    )
+    od.add_argument("--out", type=_output_folder, required=True, help="output folder (new or empty unless --overwrite)")
+    od.add_argument("--overwrite", action="store_true", help="replace an earlier odometry run's folder whole")
+    od.add_argument("--no-figures", action="store_true", help="skip trajectory.png")
+    od.add_argument("--quiet", action="store_true", help="no progress bar")
+    od.set_defaults(handler=_cmd_odometry)
+
+
+def _cmd_odometry(args: argparse.Namespace) -> int:
+    from radar_odom.datasets import open_dataset
+    from radar_odom.planar_odometry import FilterConfig
+    from radar_odom.recording_odometry import OdometryJob, run_odometry
+
+    dataset = open_dataset(args.input, args.mountings)
+    job = OdometryJob(
+        start_s=args.start, duration_s=args.duration,
+        filter=FilterConfig(compliance_prior_rad_per_mps2=args.cornering_compliance),
+    )
+    res = run_odometry(dataset, args.out, job, overwrite=args.overwrite, progress=not args.quiet,
+                       figures=not args.no_figures)
+    print(
+        f"{res['scans']} scans over {res['span_s']:.1f} s ({res['scans_valid']} valid, {res['scans_accepted']} "
+        f"accepted) in {res['wall_s']:.1f} s ({res['real_time_factor']:.0f}x real time), peak memory "
+        f"{res['peak_memory_mb']:.0f} MB"
+    )
+    m = res.get("metrics")
+    if m:
+        print(
+            f"vs {res['reference']} (time offset {res['evaluation_time_offset_s']:+.3f} s, metrics only): "
+            f"distance {m['distance_m']:.0f} m, forward speed RMSE {m['forward_speed_rmse_mps']:.3f} m/s, "
+            f"yaw rate RMSE {m['yaw_rate_rmse_radps']:.4f} rad/s (mean {m['yaw_rate_mean_error_radps']:+.4f}), "
+            f"drift {m['drift_percent']:.2f} % (100-800 m), APE {m['ape_m']:.1f} m, RPE 100 m {m['rpe_100m_m']:.2f} m"
+        )
+    print(f"wrote {args.out}: trajectory.tum, trajectory.cov, estimates.jsonl, results.json, settings.json"
+          + ("" if m is None else ", ground_truth.tum") + ("" if args.no_figures else ", trajectory.png"))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``radar-odom`` with all its subcommands."""
     parser = argparse.ArgumentParser(
@@ -627,6 +704,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_convert_parser(sub)
     _add_evaluate_parser(sub)
+    _add_odometry_parser(sub)
     _add_scene_parser(sub)
     return parser
 

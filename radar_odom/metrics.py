@@ -34,7 +34,13 @@ from radar_odom.egomotion.base import AXES, EgoMotion
 from radar_odom.errors import DataFormatError
 from radar_odom.fusion.trajectory import Trajectory
 
-__all__ = ["ape", "VelocityApe", "velocity_ape", "rte", "PoseRelation", "evo_ape", "evo_rpe", "pose_nees"]
+__all__ = [
+    "ape", "VelocityApe", "velocity_ape", "rte", "PoseRelation", "evo_ape", "evo_rpe", "evo_rpe_by_distance",
+    "drift_percent", "KITTI_SEGMENTS_M", "pose_nees",
+]
+
+KITTI_SEGMENTS_M = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
+"""Segment lengths of the KITTI odometry benchmark's drift [m]."""
 
 PoseRelation = Literal["translation", "rotation"]
 """What an evo metric compares: the translation part [m] or the rotation angle [rad]."""
@@ -281,6 +287,66 @@ def evo_rpe(
     )
     metric.process_data((ref, est))
     return float(metric.get_statistic(metrics.StatisticsType.rmse))
+
+
+def _rpe_by_distance(estimate: Trajectory, truth: Trajectory, distance_m: float) -> NDArray[np.float64] | None:
+    """Translation errors [m] of every pose pair whose reference path between them is
+    ``distance_m`` long (evo's ``all_pairs`` by path, 1 % tolerance), or None when the
+    reference is shorter."""
+    from evo.core import metrics
+    from evo.core.filters import FilterException
+
+    if not (isinstance(distance_m, (int, float)) and math.isfinite(distance_m) and distance_m > 0):
+        raise DataFormatError(f"RPE by distance: expected a positive distance [m], got {distance_m!r}")
+    est, ref = _evo_pair(estimate, truth)
+    metric = metrics.RPE(
+        metrics.PoseRelation.translation_part, delta=float(distance_m), delta_unit=metrics.Unit.meters,
+        rel_delta_tol=0.01, all_pairs=True, pairs_from_reference=True,
+    )
+    try:
+        metric.process_data((ref, est))
+    except (FilterException, metrics.MetricsException):
+        return None
+    return np.asarray(metric.error, dtype=np.float64)
+
+
+def evo_rpe_by_distance(estimate: Trajectory, truth: Trajectory, distance_m: float) -> float:
+    """RMSE of the relative translation error over pose pairs ``distance_m`` apart along the
+    reference path [m], by evo (every pair, KITTI-style); NaN when the reference is shorter.
+
+    Raises
+    ------
+    DataFormatError
+        Trajectories at different times, or a distance that is not positive.
+    """
+    err = _rpe_by_distance(estimate, truth, distance_m)
+    return math.nan if err is None or err.size == 0 else float(np.sqrt(np.mean(err**2)))
+
+
+def drift_percent(
+    estimate: Trajectory, truth: Trajectory, segments_m: Sequence[float] = KITTI_SEGMENTS_M
+) -> tuple[float, dict[float, float]]:
+    """KITTI-style drift: mean translation error over segments of each length, in % of the length.
+
+    For every length ``L`` of ``segments_m`` and every pose pair whose reference path between
+    them is ``L`` long, the translation part of the relative pose error (evo's RPE by path,
+    every pair) divided by ``L``; the mean over pairs per length, and the mean over the lengths
+    that the reference is long enough for.
+
+    Returns
+    -------
+    mean : float
+        Mean drift over the lengths measured [%]; NaN when none fits.
+    per_length : dict
+        Length [m] to its mean drift [%] (lengths longer than the reference are left out).
+    """
+    per_length: dict[float, float] = {}
+    for length in segments_m:
+        err = _rpe_by_distance(estimate, truth, float(length))
+        if err is not None and err.size:
+            per_length[float(length)] = float(100.0 * np.mean(err) / float(length))
+    mean = float(np.mean(list(per_length.values()))) if per_length else math.nan
+    return mean, per_length
 
 
 def pose_nees(trajectory: Trajectory, truth_poses: ArrayLike) -> float:

@@ -1,0 +1,181 @@
+"""What every loader hands out: scans, mountings, ground truth; and :func:`open_dataset`."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from radar_odom.errors import ConfigError, DataFormatError
+
+__all__ = ["Dataset", "GroundTruth", "Mounting", "Scan", "open_dataset"]
+
+
+@dataclass(frozen=True)
+class Mounting:
+    """Where a radar sits on the vehicle: planar position and yaw in the vehicle frame.
+
+    Raises
+    ------
+    ConfigError
+        If a field is not a finite number.
+    """
+
+    sensor_id: int
+    """The radar's id in its data set."""
+    x_m: float
+    """Position along the vehicle's x axis (forward) [m]."""
+    y_m: float
+    """Position along the vehicle's y axis (left) [m]."""
+    yaw_rad: float
+    """Boresight direction from the vehicle's x axis, counter-clockwise [rad]."""
+
+    def __post_init__(self) -> None:
+        for name in ("x_m", "y_m", "yaw_rad"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, (int, float, np.floating)) and math.isfinite(value)):
+                raise ConfigError(f"Mounting.{name} must be a finite number, got {value!r}")
+
+    def rotated(self, delta_yaw_rad: float) -> "Mounting":
+        """The same mounting with its yaw changed by ``delta_yaw_rad`` [rad]."""
+        return Mounting(self.sensor_id, self.x_m, self.y_m, float(self.yaw_rad + delta_yaw_rad))
+
+
+@dataclass(frozen=True, eq=False)
+class Scan:
+    """One radar's detections of one measurement cycle.
+
+    Raises
+    ------
+    DataFormatError
+        If the per-detection arrays are not 1-D of one length, or the time is not finite.
+    """
+
+    time_s: float
+    """Time stamp of the cycle [s]."""
+    sensor_id: int
+    """Which radar (a key of the data set's :attr:`Dataset.mountings`)."""
+    range_m: NDArray[np.float64]
+    """(n,) range from the sensor [m]."""
+    azimuth_rad: NDArray[np.float64]
+    """(n,) azimuth in the sensor frame, 0 at boresight, counter-clockwise [rad]."""
+    radial_velocity_mps: NDArray[np.float64]
+    """(n,) range rate, positive receding [m/s]."""
+    elevation_rad: NDArray[np.float64] | None = None
+    """(n,) elevation above the sensor's x-y plane [rad]; None for a radar that measures none."""
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(float(self.time_s)):
+            raise DataFormatError(f"Scan.time_s must be finite, got {self.time_s!r}")
+        n = None
+        for name in ("range_m", "azimuth_rad", "radial_velocity_mps", "elevation_rad"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            arr = np.asarray(value, dtype=np.float64)
+            if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
+                raise DataFormatError(
+                    f"Scan.{name}: expected a 1-D array of {n if n is not None else 'n'} detections, got shape {arr.shape}"
+                )
+            n = arr.shape[0]
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def __len__(self) -> int:
+        return int(self.range_m.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class GroundTruth:
+    """The vehicle's reference motion: planar poses and twists at sample times.
+
+    ``poses`` are vehicle-to-world (4, 4) matrices (z = 0, yaw only for a planar reference).
+    """
+
+    times_s: NDArray[np.float64]
+    """(m,) increasing sample times [s]."""
+    poses: NDArray[np.float64]
+    """(m, 4, 4) vehicle-to-world poses [m]."""
+    forward_speed_mps: NDArray[np.float64]
+    """(m,) forward speed [m/s]."""
+    yaw_rate_radps: NDArray[np.float64]
+    """(m,) yaw rate, counter-clockwise [rad/s]."""
+    source: str = ""
+    """Where it comes from (e.g. ``"recorded odometry"``)."""
+
+    def interpolate(self, times_s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(forward speed, yaw rate) linearly interpolated at ``times_s`` (held at the ends)."""
+        t = np.asarray(times_s, dtype=np.float64)
+        return (
+            np.interp(t, self.times_s, self.forward_speed_mps),
+            np.interp(t, self.times_s, self.yaw_rate_radps),
+        )
+
+
+@runtime_checkable
+class Dataset(Protocol):
+    """A recording as a stream of scans (what :func:`open_dataset` returns)."""
+
+    name: str
+    """A short name for reports."""
+
+    @property
+    def mountings(self) -> Mapping[int, Mounting]:
+        """Each radar's mounting by sensor id."""
+
+    @property
+    def start_s(self) -> float:
+        """Time of the first scan [s]."""
+
+    @property
+    def stop_s(self) -> float:
+        """Time of the last scan [s]."""
+
+    def scans(self, start_s: float | None = None, stop_s: float | None = None) -> Iterator[Scan]:
+        """Scans with ``start_s <= time_s < stop_s`` in time order (default: all), read lazily."""
+
+    def ground_truth(self) -> GroundTruth | None:
+        """The reference motion, or None when the recording has none."""
+
+
+def open_dataset(path: str | os.PathLike[str], mountings_path: str | os.PathLike[str] | None = None) -> Dataset:
+    """Open a recording, choosing the loader from its layout.
+
+    Parameters
+    ----------
+    path : path
+        A RadarScenes sequence folder (``scenes.json`` and ``radar_data.h5``), or that
+        folder's ``scenes.json`` / ``radar_data.h5``.
+    mountings_path : path, optional
+        A mountings file in the loader's format (RadarScenes: ``sensors.json``).
+
+    Returns
+    -------
+    Dataset
+
+    Raises
+    ------
+    DataFormatError
+        If the path does not exist or holds no layout a loader reads; the message lists the
+        layouts that are read.
+    """
+    from radar_odom.datasets.radarscenes import RadarScenesDataset
+
+    p = Path(path)
+    if not p.exists():
+        raise DataFormatError(f"{p}: no such file or folder")
+    folder = p if p.is_dir() else p.parent
+    if (folder / "scenes.json").is_file() and (folder / "radar_data.h5").is_file():
+        return RadarScenesDataset(folder, mountings_path=mountings_path)
+    found = sorted(x.name for x in folder.iterdir())[:8] if folder.is_dir() else []
+    raise DataFormatError(
+        f"{p}: not a recording this version reads. Expected a RadarScenes sequence folder "
+        f"(scenes.json and radar_data.h5); found {found or 'nothing'}. ROS bags and "
+        "View-of-Delft folders are not read yet (docs/real_recordings.md)."
+    )

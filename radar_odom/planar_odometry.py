@@ -1,0 +1,482 @@
+"""Odometry from recorded radar detections: Doppler velocity per scan, several radars, one twist filter.
+
+The path by which a recording of detections (RadarScenes, and any loader of
+:mod:`radar_odom.datasets`) becomes a trajectory; docs/real_recordings.md states the models.
+
+1. :func:`scan_velocity`: each scan's static world gives the sensor's planar velocity over
+   ground by RANSAC on the Doppler profile (Kellner et al. 2013; ``v_r = -u . v_s``) and least
+   squares on the inliers, with its covariance plus the errors common to the scan's
+   detections (``model_error_mps``, and the fit's response to an azimuth-scale error,
+   ``azimuth_scale_std``), which do not average out over detections.
+2. :class:`PlanarTwistFilter`: an extended Kalman filter (filterpy) on the vehicle's planar
+   twist at its reference point and the cornering compliance, ``(v_x, v_y', omega, D)``.
+   Stated dynamics: the forward speed and the yaw rate are random walks; the lateral speed is
+   the cornering slip ``-D v_x |v_x| omega`` plus a zero-mean Ornstein-Uhlenbeck process
+   ``v_y'``. Each scan of radar i, mounted at ``(x_i, y_i)`` with yaw ``psi_i``, measures
+   ``v_s = R(psi_i)^T (v_x - omega y_i, v_y + omega x_i)``; a scan whose innovation fails the
+   chi-square gate is rejected (a scan dominated by moving targets, a failed RANSAC). Only the
+   past enters: every output is the filter's state after that scan.
+3. :func:`run_planar_odometry`: the twist, averaged over the two ends of each interval between
+   scans, integrated as a constant-twist arc (SE(2)); the pose's covariance propagated to
+   first order with the filter's twist covariance and systematic speed and yaw-rate errors
+   that persist over a stretch of road (:class:`FilterConfig`).
+
+What the Doppler cannot see: a yaw error common to all radars' mountings rotates every sensor
+velocity alike; with the lateral speed held near the slip model it becomes a yaw-rate bias
+``delta v_x / x_i`` (about 0.005 rad/s per milliradian at 20 m/s with radars 3.7 m ahead of
+the rear axle). Only radars at different ``x_i`` (or an independent yaw rate) separate it, so
+it is not estimated. docs/real_recordings.md states the models and what they measure.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from radar_odom.datasets.base import Mounting, Scan
+from radar_odom.egomotion.robust import ransac_doppler_fit
+from radar_odom.errors import ConfigError, DataFormatError, EstimationError
+
+__all__ = [
+    "FilterConfig",
+    "PlanarTwistFilter",
+    "ScanVelocity",
+    "ScanVelocityConfig",
+    "TwistUpdate",
+    "integrate_planar",
+    "scan_velocity",
+]
+
+
+def _positive(owner: str, name: str, value: object) -> None:
+    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ConfigError(f"{owner}.{name} must be a positive finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ScanVelocityConfig:
+    """How one scan's planar sensor velocity is fitted (:func:`scan_velocity`).
+
+    Raises
+    ------
+    ConfigError
+        If a threshold or count is not positive, or ``confidence`` is not in (0, 1).
+    """
+
+    inlier_threshold_mps: float = 0.15
+    """Largest ``|v_r + u . v_s|`` of a static detection [m/s]: about twice the spread of the
+    static detections about the Doppler model on RadarScenes (median 0.05-0.08 m/s)."""
+    confidence: float = 0.999
+    """RANSAC stops once an all-static pair has been drawn with this probability."""
+    max_iterations: int = 60
+    """Pairs drawn at most (0.999 at 25 % static detections)."""
+    min_inliers: int = 6
+    """A scan with fewer static detections is invalid."""
+    model_error_mps: float = 0.03
+    """Per-axis error of a scan's velocity shared by its detections [m/s], added to the fit's
+    covariance (azimuth calibration, time stamp, the static world's own motion)."""
+    azimuth_offset_std_rad: float = 0.0
+    """Error of the scan's azimuths common to all its detections [rad] (mounting, calibration):
+    it turns the fitted velocity, and its effect on the fit is added to the covariance."""
+    azimuth_scale_std: float = 0.02
+    """Relative error of the azimuths' scale common to the scan [1] (an azimuth error growing
+    towards the edges of the field of view); its effect on the fit is added to the covariance.
+    It moves a velocity along the boresight or across it in the magnitude, but a velocity some
+    way off the boresight (RadarScenes' front radars, 25 deg) across its direction, which in
+    the vehicle frame is the lateral speed that carries the yaw rate. 0.02 (1 deg at the field
+    of view's edge, 50 deg): on RadarScenes sequence 105 it nearly halved the yaw rate's mean
+    error (+0.0059 -> +0.0033 rad/s) and cut its RMSE by 9 % (0.0176 -> 0.0161 rad/s;
+    ``evaluation/recording_odometry_variants.py``, docs/real_recordings.md)."""
+    seed: int = 0
+    """Seed of the RANSAC pairs (the scan's index is added, so results do not depend on order)."""
+
+    def __post_init__(self) -> None:
+        for name in ("inlier_threshold_mps", "model_error_mps"):
+            _positive("ScanVelocityConfig", name, getattr(self, name))
+        if not (0 < self.confidence < 1):
+            raise ConfigError(f"ScanVelocityConfig.confidence must be in (0, 1), got {self.confidence!r}")
+        for name in ("max_iterations", "min_inliers"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"ScanVelocityConfig.{name} must be a positive integer, got {value!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class ScanVelocity:
+    """One scan's planar velocity of its sensor over ground, in the sensor frame."""
+
+    time_s: float
+    sensor_id: int
+    velocity_mps: NDArray[np.float64]
+    """(2,) sensor velocity (x boresight, y left) [m/s]; zeros when invalid."""
+    covariance: NDArray[np.float64]
+    """(2, 2) [(m/s)^2]; 1e6 I when invalid."""
+    n_inliers: int
+    n_detections: int
+    valid: bool
+    reason: str = ""
+    """Why the scan is invalid ("" when valid)."""
+
+
+_INVALID_VARIANCE = 1e6
+
+
+def scan_velocity(scan: Scan, config: ScanVelocityConfig | None = None, index: int = 0) -> ScanVelocity:
+    """The sensor's planar velocity from a scan's Doppler profile (Kellner's RANSAC fit).
+
+    Parameters
+    ----------
+    scan : Scan
+        Detections of one radar cycle (azimuth, radial velocity positive receding).
+    config : ScanVelocityConfig, optional
+    index : int
+        Added to ``config.seed`` for this scan's RANSAC pairs.
+
+    Returns
+    -------
+    ScanVelocity
+        Invalid (with the reason) when the scan has too few finite detections, every pair is
+        degenerate, or fewer than ``min_inliers`` detections agree.
+    """
+    cfg = config or ScanVelocityConfig()
+    if not isinstance(scan, Scan):
+        raise DataFormatError(f"scan_velocity: expected a Scan, got {type(scan).__name__}")
+    az, vr = scan.azimuth_rad, scan.radial_velocity_mps
+    ok = np.isfinite(az) & np.isfinite(vr)
+    if scan.elevation_rad is not None:
+        ok &= np.isfinite(scan.elevation_rad)
+    n = int(ok.size)
+
+    def invalid(reason: str, n_in: int = 0) -> ScanVelocity:
+        return ScanVelocity(scan.time_s, scan.sensor_id, np.zeros(2), _INVALID_VARIANCE * np.eye(2), n_in, n, False, reason)
+
+    if np.count_nonzero(ok) < cfg.min_inliers:
+        return invalid(f"{np.count_nonzero(ok)} finite detections, fewer than {cfg.min_inliers}")
+    a = np.column_stack([np.cos(az[ok]), np.sin(az[ok])])
+    if scan.elevation_rad is not None:  # the planar velocity of a level radar: ground projection
+        a = a * np.cos(scan.elevation_rad[ok])[:, None]
+    rng = np.random.default_rng(cfg.seed + int(index))
+    try:
+        fit, _ = ransac_doppler_fit(a, vr[ok], cfg.inlier_threshold_mps, rng, cfg.confidence, cfg.max_iterations)
+    except EstimationError as exc:
+        return invalid(str(exc))
+    n_in = int(np.count_nonzero(fit.inliers))
+    if n_in < cfg.min_inliers:
+        return invalid(f"{n_in} static detections agree, fewer than {cfg.min_inliers}", n_in)
+    cov = fit.covariance + cfg.model_error_mps**2 * np.eye(2)
+    if cfg.azimuth_offset_std_rad or cfg.azimuth_scale_std:
+        inl = fit.inliers
+        az_in = az[ok][inl]
+        a_in = a[inl]
+        # d v_r / d az of each static detection at the fitted velocity (v_r = -(cos az, sin az) . v)
+        slope = np.sin(az_in) * fit.x[0] - np.cos(az_in) * fit.x[1]
+        solve = np.linalg.solve(a_in.T @ a_in, a_in.T)
+        s_off, s_scale = solve @ slope, solve @ (slope * az_in)
+        cov = cov + cfg.azimuth_offset_std_rad**2 * np.outer(s_off, s_off)
+        cov = cov + cfg.azimuth_scale_std**2 * np.outer(s_scale, s_scale)
+    return ScanVelocity(scan.time_s, scan.sensor_id, np.asarray(fit.x, dtype=np.float64), cov, n_in, n, True)
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Stated vehicle dynamics and the gate of :class:`PlanarTwistFilter`.
+
+    Raises
+    ------
+    ConfigError
+        If a value is not positive (or negative, for the standard deviations that may be 0),
+        or ``gate_probability`` is not in (0, 1).
+    """
+
+    speed_noise: float = 2.0
+    """Forward-speed random walk [(m/s)^2 per s]: an acceleration that changes by about
+    1.4 m/s^2 within a second."""
+    yaw_rate_noise: float = 0.02
+    """Yaw-rate random walk [(rad/s)^2 per s]: yaw accelerations of about 0.14 rad/s^2."""
+    lateral_speed_std_mps: float = 0.05
+    """Stationary standard deviation of the reference point's lateral speed about the
+    cornering slip's mean [m/s]."""
+    lateral_correlation_s: float = 0.5
+    """Correlation time of that lateral speed [s]."""
+    compliance_prior_rad_per_mps2: float = 0.0
+    """Prior mean of the rear-axle cornering compliance ``D`` [rad per m/s^2]: in a turn the
+    reference point slips outwards, ``v_y = -D v_x |v_x| omega`` (a slip angle proportional
+    to the lateral acceleration)."""
+    compliance_std_rad_per_mps2: float = 0.0
+    """Prior standard deviation of ``D`` [rad per m/s^2]; above 0, ``D`` is a state of the
+    filter, learned from the radars' agreement (the lateral speeds the radars see against the
+    yaw rate from the left-right difference of their forward speeds). 0 (default): ``D`` held
+    at its prior mean. On RadarScenes sequence 105 learning it (std 0.005, passenger cars being
+    at 1-5 deg/g, 0.002-0.009) made the yaw rate worse, 0.0217 against 0.0161 rad/s RMSE
+    (``evaluation/recording_odometry_variants.py``): the left-right difference is too weak a
+    lever (1.4-1.75 m) to carry it."""
+    gate_probability: float = 0.999
+    """A scan whose innovation's chi-square(2) exceeds this quantile is rejected."""
+    reset_after_s: float = 1.0
+    """Without an accepted scan for this long the twist's covariance is reset to the initial
+    one (the next scan re-initialises it) [s]."""
+    initial_std: tuple[float, float, float] = (30.0, 1.0, 1.0)
+    """Initial standard deviation of (v_x [m/s], v_y [m/s], omega [rad/s])."""
+    systematic_speed_std_mps: float = 0.04
+    """The pose's covariance carries errors of the twist that persist beyond one scan (the
+    radars' azimuth errors over a stretch of road, an unmodelled slip): forward speed error,
+    stationary standard deviation [m/s], an Ornstein-Uhlenbeck process."""
+    systematic_yaw_rate_std_radps: float = 0.012
+    """The same for the yaw rate [rad/s]."""
+    systematic_correlation_s: float = 10.0
+    """Correlation time of both [s]."""
+    compliance_uncertainty_rad_per_mps2: float = 0.003
+    """How far the vehicle's true cornering compliance may lie from the one used (held, or
+    the filter's) [rad per m/s^2] (passenger cars span 1-5 deg/g, 0.002-0.009): a slip the
+    model misses makes the radars' lateral speeds read as a yaw rate off by
+    ``dD v_x |v_x| omega / x_r`` (x_r the radars' mean distance ahead of the reference point),
+    which the pose's covariance carries as a systematic yaw-rate error in turns."""
+
+    def __post_init__(self) -> None:
+        for name in ("speed_noise", "yaw_rate_noise", "lateral_speed_std_mps", "lateral_correlation_s", "reset_after_s",
+                     "systematic_correlation_s"):
+            _positive("FilterConfig", name, getattr(self, name))
+        for name in ("compliance_prior_rad_per_mps2", "compliance_std_rad_per_mps2", "systematic_speed_std_mps",
+                     "systematic_yaw_rate_std_radps", "compliance_uncertainty_rad_per_mps2"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"FilterConfig.{name} must be a finite number >= 0, got {value!r}")
+        if not (0 < self.gate_probability < 1):
+            raise ConfigError(f"FilterConfig.gate_probability must be in (0, 1), got {self.gate_probability!r}")
+        if len(self.initial_std) != 3:
+            raise ConfigError(f"FilterConfig.initial_std: expected 3 values, got {self.initial_std!r}")
+        for s in self.initial_std:
+            _positive("FilterConfig", "initial_std", s)
+
+
+@dataclass(frozen=True, eq=False)
+class TwistUpdate:
+    """The filter's state after one scan."""
+
+    time_s: float
+    twist: NDArray[np.float64]
+    """(3,) (v_x [m/s], v_y [m/s], omega [rad/s]) of the vehicle's reference point."""
+    covariance: NDArray[np.float64]
+    """(3, 3) its covariance."""
+    scan: ScanVelocity
+    """The scan's own velocity fit."""
+    accepted: bool
+    """Whether the scan updated the twist (valid and within the gate)."""
+    nis: float
+    """Normalised innovation squared of the scan (NaN for an invalid scan)."""
+    compliance: tuple[float, float] = (0.0, 0.0)
+    """The cornering compliance ``D`` and its standard deviation [rad per m/s^2]."""
+
+
+def _rotation_t(yaw: float) -> NDArray[np.float64]:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, s], [-s, c]])
+
+
+def measurement_matrix(mounting: Mounting) -> NDArray[np.float64]:
+    """(2, 3) map from the vehicle twist (v_x, v_y, omega) to the sensor's velocity in its frame."""
+    lever = np.array([[1.0, 0.0, -mounting.y_m], [0.0, 1.0, mounting.x_m]])
+    return _rotation_t(mounting.yaw_rad) @ lever
+
+
+class PlanarTwistFilter:
+    """Causal extended Kalman filter of the vehicle's planar twist from the scans of several radars.
+
+    The state is ``(v_x, v_y', omega, D)``: ``v_y'`` the lateral speed's deviation from the
+    cornering slip ``-D v_x |v_x| omega``, ``D`` the cornering compliance (a constant).
+
+    Parameters
+    ----------
+    mountings : mapping
+        Sensor id to :class:`~radar_odom.datasets.base.Mounting`.
+    config : FilterConfig, optional
+    """
+
+    def __init__(self, mountings: Mapping[int, Mounting], config: FilterConfig | None = None) -> None:
+        from filterpy.kalman import ExtendedKalmanFilter
+        from scipy.stats import chi2
+
+        if not mountings:
+            raise ConfigError("PlanarTwistFilter: expected at least one mounting, got none")
+        self.config = config or FilterConfig()
+        self.mountings = dict(mountings)
+        self._rot = {sid: _rotation_t(m.yaw_rad) for sid, m in self.mountings.items()}
+        self._gate = float(chi2.ppf(self.config.gate_probability, 2))
+        self._ekf = ExtendedKalmanFilter(dim_x=4, dim_z=2)
+        self._ekf.x = np.zeros((4, 1))
+        self._ekf.x[3, 0] = self.config.compliance_prior_rad_per_mps2
+        self._ekf.P = np.diag([*np.square(self.config.initial_std), self.config.compliance_std_rad_per_mps2**2])
+        self._time: float | None = None
+        self._last_accepted: float | None = None
+
+    def _reset_twist(self) -> None:
+        """Forget the twist (keep what was learned of D)."""
+        cfg = self.config
+        self._ekf.x[:3, 0] = 0.0
+        self._ekf.P[:3, :] = 0.0
+        self._ekf.P[:, :3] = 0.0
+        self._ekf.P[:3, :3] = np.diag(np.square(cfg.initial_std))
+
+    def _predict(self, t: float) -> None:
+        cfg = self.config
+        if self._time is None:
+            self._time = t
+            return
+        dt = t - self._time
+        if dt < 0:
+            raise DataFormatError(
+                f"PlanarTwistFilter: scans must come in time order; got {t:.6f} s after {self._time:.6f} s"
+            )
+        decay = math.exp(-dt / cfg.lateral_correlation_s)
+        self._ekf.F = np.diag([1.0, decay, 1.0, 1.0])
+        self._ekf.Q = np.diag([
+            cfg.speed_noise * dt,
+            cfg.lateral_speed_std_mps**2 * (1 - decay**2),
+            cfg.yaw_rate_noise * dt,
+            0.0,
+        ])
+        self._ekf.predict()
+        self._time = t
+        if self._last_accepted is not None and t - self._last_accepted > cfg.reset_after_s:
+            self._reset_twist()
+            self._last_accepted = None
+
+    def _h(self, x: NDArray[np.float64], sid: int) -> NDArray[np.float64]:
+        """The radar's velocity in its frame predicted from the state (2, 1)."""
+        vx, vy, w, d = (float(v) for v in x[:, 0])
+        m = self.mountings[sid]
+        car = np.array([vx - w * m.y_m, vy - d * vx * abs(vx) * w + w * m.x_m])
+        return (self._rot[sid] @ car).reshape(2, 1)
+
+    def _jacobian(self, x: NDArray[np.float64], sid: int) -> NDArray[np.float64]:
+        """(2, 4) d h / d state."""
+        vx, _, w, d = (float(v) for v in x[:, 0])
+        m = self.mountings[sid]
+        car = np.array([
+            [1.0, 0.0, -m.y_m, 0.0],
+            [-2.0 * d * abs(vx) * w, 1.0, m.x_m - d * vx * abs(vx), -vx * abs(vx) * w],
+        ])
+        return self._rot[sid] @ car
+
+    def update(self, measured: ScanVelocity) -> TwistUpdate:
+        """Predict to the scan's time and update with its velocity (if valid and within the gate)."""
+        sid = measured.sensor_id
+        if sid not in self.mountings:
+            raise DataFormatError(
+                f"PlanarTwistFilter: no mounting for sensor {sid}; known: {sorted(self.mountings)}"
+            )
+        self._predict(float(measured.time_s))
+        nis, accepted = math.nan, False
+        if measured.valid:
+            x = self._ekf.x
+            z = measured.velocity_mps.reshape(2, 1)
+            h = self._jacobian(x, sid)
+            innovation = z - self._h(x, sid)
+            s = h @ self._ekf.P @ h.T + measured.covariance
+            nis = float((innovation.T @ np.linalg.solve(s, innovation))[0, 0])
+            if self._last_accepted is None or nis <= self._gate:
+                self._ekf.update(
+                    z, lambda state: self._jacobian(state, sid), lambda state: self._h(state, sid),
+                    R=measured.covariance,
+                )
+                self._ekf.P = (self._ekf.P + self._ekf.P.T) / 2
+                accepted = True
+                self._last_accepted = float(measured.time_s)
+        twist, cov = self._twist()
+        d, d_var = float(self._ekf.x[3, 0]), float(self._ekf.P[3, 3])
+        return TwistUpdate(float(measured.time_s), twist, cov, measured, accepted, nis, (d, math.sqrt(max(d_var, 0.0))))
+
+    def _twist(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The twist ``(v_x, v_y, omega)`` (the slip put back) and its covariance."""
+        vx, vy, w, d = (float(v) for v in self._ekf.x[:, 0])
+        jac = np.array([
+            [1.0, 0.0, 0.0, 0.0],
+            [-2.0 * d * abs(vx) * w, 1.0, -d * vx * abs(vx), -vx * abs(vx) * w],
+            [0.0, 0.0, 1.0, 0.0],
+        ])
+        twist = np.array([vx, vy - d * vx * abs(vx) * w, w])
+        cov = jac @ self._ekf.P @ jac.T
+        return twist, (cov + cov.T) / 2
+
+
+def integrate_planar(pose: NDArray[np.float64], twist: NDArray[np.float64], dt: float) -> NDArray[np.float64]:
+    """Planar pose (x, y, yaw) after moving with a constant body twist (v_x, v_y, omega) for dt."""
+    vx, vy, w = (float(v) for v in twist)
+    phi = w * dt
+    if abs(phi) < 1e-9:
+        a, b = dt, 0.5 * w * dt * dt
+    else:
+        a, b = math.sin(phi) / w, (1 - math.cos(phi)) / w
+    dx, dy = a * vx - b * vy, b * vx + a * vy  # the arc in the start frame
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.array([pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy, pose[2] + phi])
+
+
+def _pose_jacobians(pose: NDArray[np.float64], twist: NDArray[np.float64], dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """First-order Jacobians of :func:`integrate_planar` in the pose and in the twist (numeric)."""
+    base = integrate_planar(pose, twist, dt)
+    jp, jt = np.zeros((3, 3)), np.zeros((3, 3))
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = 1e-6
+        jp[:, i] = (integrate_planar(pose + d, twist, dt) - base) / 1e-6
+        jt[:, i] = (integrate_planar(pose, twist + d, dt) - base) / 1e-6
+    return jp, jt
+
+
+@dataclass
+class OdometryRecord:
+    """What :func:`run_planar_odometry` yields for each scan."""
+
+    update: TwistUpdate
+    pose: NDArray[np.float64]
+    """(3,) planar pose (x [m], y [m], yaw [rad]) of the vehicle at the scan's time."""
+    pose_covariance: NDArray[np.float64]
+    """(3, 3) its first-order covariance: the filter's twist covariance each step, plus the
+    systematic twist errors of :class:`FilterConfig` carried from step to step."""
+
+
+def run_planar_odometry(
+    scans: Iterable[Scan],
+    mountings: Mapping[int, Mounting],
+    scan_config: ScanVelocityConfig | None = None,
+    filter_config: FilterConfig | None = None,
+    initial_pose: NDArray[np.float64] | None = None,
+) -> Iterator[OdometryRecord]:
+    """Online odometry over a stream of scans: one record per scan, each from the past only."""
+    filt = PlanarTwistFilter(mountings, filter_config)
+    cfg = filt.config
+    pose = np.zeros(3) if initial_pose is None else np.asarray(initial_pose, dtype=np.float64).copy()
+    # Error state (x, y, yaw, systematic speed error, systematic yaw-rate error).
+    cov = np.zeros((5, 5))
+    sys_var = np.array([cfg.systematic_speed_std_mps, cfg.systematic_yaw_rate_std_radps]) ** 2
+    cov[3:, 3:] = np.diag(sys_var)
+    lever = max(float(np.mean([abs(m.x_m) for m in filt.mountings.values()])), 0.5)
+    prev: TwistUpdate | None = None
+    for k, scan in enumerate(scans):
+        upd = filt.update(scan_velocity(scan, scan_config, k))
+        if prev is not None:
+            dt = upd.time_s - prev.time_s
+            twist = 0.5 * (prev.twist + upd.twist)
+            jp, jt = _pose_jacobians(pose, twist, dt)
+            pose = integrate_planar(pose, twist, dt)
+            decay = math.exp(-dt / cfg.systematic_correlation_s)
+            f = np.zeros((5, 5))
+            f[:3, :3], f[:3, 3], f[:3, 4] = jp, jt[:, 0], jt[:, 2]
+            f[3, 3] = f[4, 4] = decay
+            q = np.zeros((5, 5))
+            q[:3, :3] = jt @ (0.5 * (prev.covariance + upd.covariance)) @ jt.T
+            slip = cfg.compliance_uncertainty_rad_per_mps2 * twist[0] ** 2 * abs(twist[2]) / lever
+            target = sys_var + np.array([0.0, slip**2])
+            q[3:, 3:] = np.diag(target * (1 - decay**2))
+            cov = f @ cov @ f.T + q
+            cov = (cov + cov.T) / 2
+        prev = upd
+        yield OdometryRecord(upd, pose.copy(), cov[:3, :3].copy())
+
+
+__all__ += ["OdometryRecord", "measurement_matrix", "run_planar_odometry"]

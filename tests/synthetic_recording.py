@@ -1,0 +1,100 @@
+"""A RadarScenes-layout recording of detections simulated from a known planar drive (for tests).
+
+Four radars mounted as the RadarScenes car's; each sees static points spread over its field
+of view, whose radial velocities follow the static Doppler model with Gaussian noise, plus a
+share of moving points with random radial velocities. The odometry holds the true forward
+speed and yaw rate, sampled at 50 Hz, and the poses integrated from them; its time stamps
+can be offset from the radars' by ``reference_lag_s``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from radar_odom.scenes.radarscenes import DEFAULT_MOUNTINGS, ODOMETRY_FIELDS, RADAR_DATA_FIELDS, STATIC_LABEL, static_radial_velocity
+
+ORIGIN_US = 1_000_000
+
+
+def speed(t):
+    return 15.0 + 2.0 * np.sin(2 * np.pi * t / 20.0)
+
+
+def yaw_rate(t):
+    return 0.08 * np.sin(2 * np.pi * t / 12.0)
+
+
+def truth_poses(t: np.ndarray, dt: float = 1e-3) -> np.ndarray:
+    """(n, 3) planar poses (x, y, yaw) of the drive at times t (fine Euler integration from 0)."""
+    grid = np.arange(0.0, float(np.max(t)) + 2 * dt, dt)
+    yaw = np.concatenate([[0.0], np.cumsum(yaw_rate(grid[:-1] + dt / 2) * dt)])
+    x = np.concatenate([[0.0], np.cumsum(speed(grid[:-1] + dt / 2) * np.cos(yaw[:-1] + yaw_rate(grid[:-1]) * dt / 2) * dt)])
+    y = np.concatenate([[0.0], np.cumsum(speed(grid[:-1] + dt / 2) * np.sin(yaw[:-1] + yaw_rate(grid[:-1]) * dt / 2) * dt)])
+    return np.column_stack([np.interp(t, grid, x), np.interp(t, grid, y), np.interp(t, grid, yaw)])
+
+
+def write_recording(
+    root: Path,
+    duration_s: float = 20.0,
+    seed: int = 0,
+    noise_mps: float = 0.05,
+    moving_share: float = 0.2,
+    reference_lag_s: float = 0.0,
+    points_per_scan: int = 80,
+) -> Path:
+    """Write ``root/sequence_1`` (and ``root/sensors.json``); returns the sequence folder."""
+    rng = np.random.default_rng(seed)
+    seq = root / "sequence_1"
+    seq.mkdir(parents=True)
+    sensors = {f"radar_{sid}": {"x": m.x_m, "y": m.y_m, "yaw": m.yaw_rad} for sid, m in DEFAULT_MOUNTINGS.items()}
+    (root / "sensors.json").write_text(json.dumps(sensors))
+    # Radar cycles: each radar at about 13 Hz, the four staggered.
+    frames = []
+    for k, sid in enumerate(sorted(DEFAULT_MOUNTINGS)):
+        t = np.arange(0.02 + 0.019 * k, duration_s, 0.0755)
+        frames += [(float(ti), sid) for ti in t]
+    frames.sort()
+    rows = []
+    for t, sid in frames:
+        m = DEFAULT_MOUNTINGS[sid]
+        az = rng.uniform(-1.0, 1.0, points_per_scan)
+        vr = static_radial_velocity(az, m.x_m, m.y_m, m.yaw_rad, speed(t), yaw_rate(t))
+        vr = vr + rng.normal(0.0, noise_mps, points_per_scan)
+        moving = rng.random(points_per_scan) < moving_share
+        vr[moving] = rng.uniform(-15.0, 15.0, np.count_nonzero(moving))
+        rows.append((t, sid, rng.uniform(3.0, 60.0, points_per_scan), az, vr, moving))
+    det = np.zeros(sum(r[2].size for r in rows), dtype=list(RADAR_DATA_FIELDS.items()))
+    scenes, start = {}, 0
+    odo_t = np.arange(0.0, duration_s + 0.5, 0.02)
+    for t, sid, rng_m, az, vr, moving in rows:
+        n = rng_m.size
+        ts = ORIGIN_US + int(round(t * 1e6))
+        sl = slice(start, start + n)
+        det["timestamp"][sl], det["sensor_id"][sl] = ts, sid
+        det["range_sc"][sl], det["azimuth_sc"][sl], det["vr"][sl] = rng_m, az, vr
+        det["label_id"][sl] = np.where(moving, 0, STATIC_LABEL)
+        odo_index = int(np.argmin(np.abs(odo_t - t)))
+        scenes[str(ts)] = {
+            "sensor_id": sid, "radar_indices": [start, start + n], "odometry_index": odo_index,
+            "odometry_timestamp": ORIGIN_US + int(round(odo_t[odo_index] * 1e6)),
+            "prev_timestamp": None, "next_timestamp": None,
+        }
+        start += n
+    odo = np.zeros(odo_t.size, dtype=list(ODOMETRY_FIELDS.items()))
+    # The reference's clock runs reference_lag_s behind: its sample stamped t holds the state at t - lag.
+    true_t = odo_t - reference_lag_s
+    poses = truth_poses(np.maximum(true_t, 0.0))
+    odo["timestamp"] = ORIGIN_US + np.round(odo_t * 1e6).astype(np.uint64)
+    odo["x_seq"], odo["y_seq"], odo["yaw_seq"] = poses[:, 0], poses[:, 1], poses[:, 2]
+    odo["vx"], odo["yaw_rate"] = speed(true_t), yaw_rate(true_t)
+    with h5py.File(seq / "radar_data.h5", "w") as f:
+        f.create_dataset("radar_data", data=det)
+        f.create_dataset("odometry", data=odo)
+    doc = {"sequence_name": "synthetic", "first_timestamp": min(int(k) for k in scenes),
+           "last_timestamp": max(int(k) for k in scenes), "scenes": scenes}
+    (seq / "scenes.json").write_text(json.dumps(doc))
+    return seq

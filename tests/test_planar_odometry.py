@@ -1,0 +1,251 @@
+"""Odometry from recorded detections: scan velocities, the multi-radar twist filter, the job, the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from conftest import SHARED_RADARSCENES
+from synthetic_recording import speed, truth_poses, write_recording, yaw_rate
+
+from radar_odom.cli import main
+from radar_odom.datasets import Mounting, RadarScenesDataset, Scan, open_dataset
+from radar_odom.errors import ConfigError, DataFormatError
+from radar_odom.planar_odometry import (
+    FilterConfig,
+    PlanarTwistFilter,
+    ScanVelocity,
+    ScanVelocityConfig,
+    integrate_planar,
+    measurement_matrix,
+    run_planar_odometry,
+    scan_velocity,
+)
+from radar_odom.recording_odometry import OdometryJob, run_odometry
+from radar_odom.scenes.radarscenes import DEFAULT_MOUNTINGS, static_radial_velocity
+
+MOUNTINGS = {sid: Mounting(sid, m.x_m, m.y_m, m.yaw_rad) for sid, m in DEFAULT_MOUNTINGS.items()}
+REAL_SEQUENCE = SHARED_RADARSCENES / "sequence_105"
+
+
+def _scan(velocity, n=200, noise=0.05, moving=0.0, seed=0, t=0.0, sid=2):
+    rng = np.random.default_rng(seed)
+    az = rng.uniform(-1.0, 1.0, n)
+    vr = -(np.cos(az) * velocity[0] + np.sin(az) * velocity[1]) + rng.normal(0, noise, n)
+    mov = rng.random(n) < moving
+    vr[mov] = rng.uniform(-10, 10, np.count_nonzero(mov))
+    return Scan(t, sid, rng.uniform(2, 50, n), az, vr)
+
+
+@pytest.mark.parametrize("moving", [0.0, 0.4])
+def test_scan_velocity_recovers_the_sensor_velocity(moving):
+    v = np.array([14.0, -6.0])
+    errors, z = [], []
+    for seed in range(20):
+        got = scan_velocity(_scan(v, moving=moving, seed=seed), ScanVelocityConfig(model_error_mps=1e-6, azimuth_scale_std=0.0))
+        assert got.valid
+        e = got.velocity_mps - v
+        errors.append(e)
+        z.append(e @ np.linalg.solve(got.covariance, e))
+    # 0.05 m/s per detection over ~200 static points spread over +-1 rad: a few mm/s per axis.
+    assert np.sqrt(np.mean(np.square(errors))) < 0.012
+    assert 1.0 < np.mean(z) < 3.5  # chi-square(2): mean 2
+
+
+def test_scan_velocity_invalid_scans_say_why():
+    few = _scan(np.array([10.0, 0.0]), n=4)
+    got = scan_velocity(few)
+    assert not got.valid and "fewer than" in got.reason and got.covariance[0, 0] >= 1e6
+    vr = np.full(50, np.nan)
+    nan = Scan(0.0, 2, np.ones(50), np.linspace(-1, 1, 50), vr)
+    assert not scan_velocity(nan).valid
+    with pytest.raises(DataFormatError, match="expected a Scan"):
+        scan_velocity("not a scan")
+
+
+@pytest.mark.parametrize("heading_deg", [0.0, 25.0, 85.0])
+def test_azimuth_scale_term_predicts_the_effect_of_an_azimuth_scale_error(heading_deg):
+    """The covariance term of ``azimuth_scale_std`` is the fit's response to a common relative
+    error of the azimuths: scaling the scan's azimuths by 1.02 moves the velocity by what the
+    term's standard deviation at 2 % says, along the velocity and across it."""
+    u = np.array([math.cos(math.radians(heading_deg)), math.sin(math.radians(heading_deg))])
+    n = np.array([-u[1], u[0]])
+    scan = _scan(15.0 * u, n=300, noise=0.03)
+    plain = scan_velocity(scan, ScanVelocityConfig(azimuth_scale_std=0.0))
+    added = scan_velocity(scan, ScanVelocityConfig(azimuth_scale_std=0.02)).covariance - plain.covariance
+    scaled = Scan(0.0, 2, scan.range_m, scan.azimuth_rad * 1.02, scan.radial_velocity_mps)
+    shift = scan_velocity(scaled, ScanVelocityConfig(azimuth_scale_std=0.0)).velocity_mps - plain.velocity_mps
+    for d in (u, n):
+        predicted = math.sqrt(d @ added @ d)
+        if predicted > 0.05:  # the component the error moves (a few cm/s or more)
+            assert abs(shift @ d) == pytest.approx(predicted, rel=0.45)
+        else:
+            assert abs(shift @ d) < 0.05
+    # A radar whose velocity lies 25 deg off its boresight (RadarScenes' front radars) has the
+    # error across the velocity, the side radars (85 deg) along it.
+    across = math.sqrt(n @ added @ n)
+    if heading_deg == 25.0:
+        assert across > 0.08
+    if heading_deg == 85.0:
+        assert across < 0.04
+
+
+def test_measurement_matrix_is_the_static_doppler_model():
+    rng = np.random.default_rng(1)
+    for sid, m in MOUNTINGS.items():
+        twist = np.array([17.0, 0.3, 0.12])
+        vs = measurement_matrix(m) @ twist
+        az = rng.uniform(-1, 1, 10)
+        expected = static_radial_velocity(az, m.x_m, m.y_m, m.yaw_rad, twist[0], twist[2], twist[1])
+        np.testing.assert_allclose(-(np.cos(az) * vs[0] + np.sin(az) * vs[1]), expected, atol=1e-12)
+
+
+def test_filter_jacobian_matches_numeric():
+    filt = PlanarTwistFilter(MOUNTINGS)
+    x = np.array([[16.0], [0.04], [0.11], [0.004]])
+    for sid in MOUNTINGS:
+        analytic = filt._jacobian(x, sid)
+        numeric = np.zeros((2, 4))
+        for i in range(4):
+            d = np.zeros((4, 1))
+            d[i] = 1e-6
+            numeric[:, i] = ((filt._h(x + d, sid) - filt._h(x - d, sid)) / 2e-6)[:, 0]
+        np.testing.assert_allclose(analytic, numeric, rtol=1e-6, atol=1e-8)
+
+
+def test_integrate_planar_closes_a_circle():
+    w = 0.2
+    pose = np.zeros(3)
+    for _ in range(100):
+        pose = integrate_planar(pose, np.array([5.0, 0.0, w]), 2 * math.pi / w / 100)
+    np.testing.assert_allclose(pose[:2], 0.0, atol=1e-9)
+    assert pose[2] == pytest.approx(2 * math.pi)
+    straight = integrate_planar(np.array([1.0, 2.0, math.pi / 2]), np.array([3.0, 1.0, 0.0]), 2.0)
+    np.testing.assert_allclose(straight, [1.0 - 2.0, 2.0 + 6.0, math.pi / 2], atol=1e-12)
+
+
+def _synthetic_scans(tmp_path, **kwargs):
+    seq = write_recording(tmp_path, **kwargs)
+    return RadarScenesDataset(seq)
+
+
+def test_multi_radar_filter_tracks_a_known_drive(tmp_path):
+    ds = _synthetic_scans(tmp_path, duration_s=20.0, moving_share=0.25)
+    recs = list(run_planar_odometry(ds.scans(), ds.mountings))
+    t = np.array([r.update.time_s for r in recs])
+    tw = np.array([r.update.twist for r in recs])
+    late = t > 2.0
+    e_v = tw[late, 0] - speed(t[late])
+    e_w = tw[late, 2] - yaw_rate(t[late])
+    assert np.sqrt(np.mean(e_v**2)) < 0.03
+    assert np.sqrt(np.mean(e_w**2)) < 0.004
+    assert abs(np.mean(tw[late, 1])) < 0.01
+    assert np.mean([r.update.accepted for r in recs]) > 0.97
+    truth = truth_poses(t)
+    rel = truth[-1] - truth[0]
+    pose = recs[-1].pose - recs[0].pose
+    distance = float(np.sum(np.hypot(*np.diff(truth[:, :2], axis=0).T)))
+    assert np.hypot(*(pose[:2] - rel[:2])) < 0.01 * distance  # under 1 % of the ~300 m driven
+
+
+def test_filter_is_causal_and_rejects_an_outlier_scan(tmp_path):
+    ds = _synthetic_scans(tmp_path, duration_s=6.0)
+    scans = list(ds.scans())
+    base = list(run_planar_odometry(scans, ds.mountings))
+    k = len(scans) // 2
+    bad = scans[k]
+    corrupt = Scan(bad.time_s, bad.sensor_id, bad.range_m, bad.azimuth_rad, bad.radial_velocity_mps + 3.0 * np.cos(bad.azimuth_rad))
+    changed = list(run_planar_odometry(scans[:k] + [corrupt] + scans[k + 1 :], ds.mountings))
+    for a, b in zip(base[:k], changed[:k]):  # nothing before the changed scan moves
+        np.testing.assert_array_equal(a.update.twist, b.update.twist)
+    assert base[k].update.accepted and not changed[k].update.accepted
+    assert changed[k].update.nis > 100
+    np.testing.assert_allclose(changed[-1].update.twist, base[-1].update.twist, atol=0.02)
+
+
+def test_filter_errors_name_the_problem():
+    filt = PlanarTwistFilter(MOUNTINGS)
+    ok = ScanVelocity(1.0, 2, np.array([10.0, 0.0]), np.eye(2) * 1e-3, 50, 60, True)
+    filt.update(ok)
+    with pytest.raises(DataFormatError, match="time order"):
+        filt.update(ScanVelocity(0.5, 2, np.array([10.0, 0.0]), np.eye(2) * 1e-3, 50, 60, True))
+    with pytest.raises(DataFormatError, match="no mounting for sensor 9"):
+        filt.update(ScanVelocity(2.0, 9, np.array([10.0, 0.0]), np.eye(2) * 1e-3, 50, 60, True))
+    with pytest.raises(ConfigError, match="at least one mounting"):
+        PlanarTwistFilter({})
+    with pytest.raises(ConfigError, match="speed_noise"):
+        FilterConfig(speed_noise=0.0)
+    with pytest.raises(ConfigError, match="inlier_threshold_mps"):
+        ScanVelocityConfig(inlier_threshold_mps=-1.0)
+
+
+def test_datasets_stream_scans_in_order_with_flat_blocks(tmp_path):
+    seq = write_recording(tmp_path, duration_s=3.0)
+    ds = open_dataset(seq)
+    assert isinstance(ds, RadarScenesDataset) and set(ds.mountings) == {1, 2, 3, 4}
+    scans = list(ds.scans())
+    assert len(scans) == len(ds) and all(b.time_s >= a.time_s for a, b in zip(scans, scans[1:]))
+    one = list(RadarScenesDataset(seq, block_frames=1).scans())
+    for a, b in zip(scans, one):
+        np.testing.assert_array_equal(a.radial_velocity_mps, b.radial_velocity_mps)
+    part = list(ds.scans(1.0, 2.0))
+    assert part and all(1.0 <= s.time_s < 2.0 for s in part)
+    with pytest.raises(ConfigError, match="stop_s > start_s"):
+        list(ds.scans(2.0, 1.0))
+    with pytest.raises(DataFormatError, match="no such file"):
+        open_dataset(tmp_path / "missing")
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "x.bag").write_text("")
+    with pytest.raises(DataFormatError, match="RadarScenes sequence folder"):
+        open_dataset(tmp_path / "other")
+
+
+def test_odometry_job_writes_a_run_and_finds_the_reference_lag(tmp_path):
+    (tmp_path / "data").mkdir()
+    seq = write_recording(tmp_path / "data", duration_s=20.0, reference_lag_s=0.1)
+    out = tmp_path / "run"
+    res = run_odometry(open_dataset(seq), out, OdometryJob(), figures=False)
+    for name in ("trajectory.tum", "trajectory.cov", "estimates.jsonl", "ground_truth.tum", "results.json", "settings.json"):
+        assert (out / name).is_file(), name
+    assert res["evaluation_time_offset_s"] == pytest.approx(0.1, abs=0.011)
+    m = res["metrics"]
+    assert m["yaw_rate_rmse_radps"] < 0.005 and m["forward_speed_rmse_mps"] < 0.04
+    assert m["drift_percent"] < 0.3  # measured 0.06 %
+    lines = (out / "estimates.jsonl").read_text().splitlines()
+    assert len(lines) == res["scans"] and json.loads(lines[0])["sensor_id"] in (1, 2, 3, 4)
+    tum = np.loadtxt(out / "trajectory.tum")
+    cov = np.loadtxt(out / "trajectory.cov")
+    assert tum.shape == (res["scans"], 8) and cov.shape == (res["scans"], 37)
+    full = cov[:, 1:].reshape(-1, 6, 6)
+    assert np.all(np.linalg.eigvalsh(full[1:]) > -1e-9)  # each pose covariance is positive semi-definite
+    position = full[:, 0, 0] + full[:, 1, 1]
+    assert position[-1] > 10 * position[len(position) // 10]  # dead reckoning: it grows with the drive
+    with pytest.raises(ConfigError, match="not empty"):
+        run_odometry(open_dataset(seq), out, OdometryJob(), figures=False)
+    again = run_odometry(open_dataset(seq), out, OdometryJob(duration_s=5.0), overwrite=True, figures=False)
+    assert again["scans"] < res["scans"] and len((out / "estimates.jsonl").read_text().splitlines()) == again["scans"]
+
+
+def test_odometry_cli(tmp_path, capsys):
+    (tmp_path / "data").mkdir()
+    seq = write_recording(tmp_path / "data", duration_s=4.0)
+    assert main(["odometry", str(seq), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "scans over" in text and "drift" in text and "trajectory.png" in text
+    assert (tmp_path / "run" / "trajectory.png").is_file()
+    assert main(["odometry", str(tmp_path / "nothing"), "--out", str(tmp_path / "run2"), "--quiet"]) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not REAL_SEQUENCE.is_dir(), reason="RadarScenes sequence_105 not present")
+def test_real_sequence_odometry_span(tmp_path):
+    """20 s of the real drive (gentle curves): bounds about twice the values measured at the
+    time of writing (0.05 m/s, 0.012 rad/s), so a regression shows."""
+    res = run_odometry(open_dataset(REAL_SEQUENCE), tmp_path / "run", OdometryJob(start_s=60.0, duration_s=20.0), figures=False)
+    m = res["metrics"]
+    assert res["scans_accepted"] > 0.97 * res["scans"]
+    assert -0.2 < res["evaluation_time_offset_s"] < 0.0
+    assert m["forward_speed_rmse_mps"] < 0.1
+    assert m["yaw_rate_rmse_radps"] < 0.025
