@@ -555,14 +555,30 @@ def _positive_float(text: str) -> float:
 def _add_odometry_parser(sub: argparse._SubParsersAction) -> None:
     od = sub.add_parser(
         "odometry",
-        help="online odometry on a recording of radar detections (RadarScenes sequence folder)",
+        help="online odometry on a recording of radar detections (RadarScenes folder, ROS 1/2 bag)",
         description="Run the online Doppler odometry of every radar of a recording through one twist "
         "filter (docs/real_recordings.md) and write trajectory.tum (+ .cov), estimates.jsonl, "
-        "ground_truth.tum, results.json (APE, RPE, KITTI drift, yaw-rate error, run time, memory) and "
-        "trajectory.png into --out. The ground truth is used for the metrics only.",
+        "results.json (run time, memory and, with a reference: APE, RPE, KITTI drift, yaw-rate error), "
+        "ground_truth.tum (with a reference) and trajectory.png into --out. The reference is used for the "
+        "metrics only; bags carry none.",
     )
-    od.add_argument("input", metavar="INPUT", help="a RadarScenes sequence folder (scenes.json, radar_data.h5)")
-    od.add_argument("--mountings", default=None, metavar="FILE", help="sensors.json to use (default: the data set's)")
+    od.add_argument(
+        "input", metavar="INPUT",
+        help="a RadarScenes sequence folder (scenes.json, radar_data.h5), a ROS 1 bag (*.bag) or a ROS 2 bag folder",
+    )
+    od.add_argument(
+        "--mountings", default=None, metavar="FILE",
+        help="RadarScenes: sensors.json to use (default: the data set's); a bag (required): "
+        '{"<topic>": {"x": m, "y": m, "yaw": rad}, ...}, which names its radar topics',
+    )
+    od.add_argument(
+        "--velocity-field", default=None, metavar="NAME",
+        help="a bag's per-point radial-velocity field (default doppler)",
+    )
+    od.add_argument(
+        "--velocity-sign", type=int, choices=[1, -1], default=None,
+        help="a bag's velocity sign: 1 if positive receding (default), -1 if positive approaching",
+    )
     od.add_argument(
         "--method", default="doppler", choices=["doppler"],
         help="per-scan estimator: doppler (RANSAC on each scan's Doppler profile; the only one for detections)",
@@ -588,7 +604,8 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
     from radar_odom.planar_odometry import FilterConfig
     from radar_odom.recording_odometry import OdometryJob, run_odometry
 
-    dataset = open_dataset(args.input, args.mountings)
+    options = {k: v for k, v in (("velocity_field", args.velocity_field), ("velocity_sign", args.velocity_sign)) if v is not None}
+    dataset = open_dataset(args.input, args.mountings, **options)
     job = OdometryJob(
         start_s=args.start, duration_s=args.duration,
         filter=FilterConfig(compliance_prior_rad_per_mps2=args.cornering_compliance),

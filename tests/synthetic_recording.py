@@ -98,3 +98,43 @@ def write_recording(
            "last_timestamp": max(int(k) for k in scenes), "scenes": scenes}
     (seq / "scenes.json").write_text(json.dumps(doc))
     return seq
+
+
+def write_bag(path: Path, scans, topic_of_sensor: dict[int, str], ros1: bool = False, drop_field: str | None = None,
+              swap_first_two: bool = False) -> Path:
+    """Write scans as sensor_msgs/PointCloud2 messages (x, y, z, doppler; float32) to a ROS 2
+    bag folder (or a ROS 1 ``.bag`` with ``ros1``); each message stamped with its scan's time.
+    ``swap_first_two``: the first two messages keep their places in the bag (receive times)
+    but carry each other's scans, so the header stamps go backwards."""
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    types = ts.types
+    pc2, pf = types["sensor_msgs/msg/PointCloud2"], types["sensor_msgs/msg/PointField"]
+    header, stamp = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
+    names = [n for n in ("x", "y", "z", "doppler") if n != drop_field]
+    msgtype = "sensor_msgs/msg/PointCloud2"
+    order = list(scans)
+    received = [scan.time_s for scan in order]
+    if swap_first_two:
+        order[0], order[1] = order[1], order[0]
+    writer = Writer1(path) if ros1 else Writer2(path, version=8)
+    with writer as w:
+        conns = {sid: w.add_connection(topic, msgtype, typestore=ts) for sid, topic in topic_of_sensor.items()}
+        for scan, t_received in zip(order, received):
+            cols = {"x": scan.range_m * np.cos(scan.azimuth_rad), "y": scan.range_m * np.sin(scan.azimuth_rad),
+                    "z": np.zeros(len(scan)), "doppler": scan.radial_velocity_mps}
+            table = np.column_stack([cols[n] for n in names]).astype("<f4")
+            sec = int(np.floor(scan.time_s))
+            msg = pc2(
+                header=header(stamp=stamp(sec=sec, nanosec=int(round((scan.time_s - sec) * 1e9))), frame_id="radar"),
+                height=1, width=len(scan),
+                fields=[pf(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate(names)],
+                is_bigendian=False, point_step=4 * len(names), row_step=4 * len(names) * len(scan),
+                data=np.frombuffer(table.tobytes(), dtype=np.uint8), is_dense=True,
+            )
+            data = ts.serialize_ros1(msg, msgtype) if ros1 else ts.serialize_cdr(msg, msgtype)
+            w.write(conns[scan.sensor_id], int(round(t_received * 1e9)) + 1, data)
+    return path

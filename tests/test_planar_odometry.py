@@ -249,3 +249,81 @@ def test_real_sequence_odometry_span(tmp_path):
     assert -0.2 < res["evaluation_time_offset_s"] < 0.0
     assert m["forward_speed_rmse_mps"] < 0.1
     assert m["yaw_rate_rmse_radps"] < 0.025
+
+
+def _bag_inputs(tmp_path):
+    (tmp_path / "data").mkdir()
+    seq = write_recording(tmp_path / "data", duration_s=6.0)
+    ds = open_dataset(seq)
+    topics = {sid: f"/radar_{sid}/points" for sid in ds.mountings}
+    mount_file = tmp_path / "mountings.json"
+    mount_file.write_text(json.dumps({topics[sid]: {"x": m.x_m, "y": m.y_m, "yaw": m.yaw_rad} for sid, m in ds.mountings.items()}))
+    return ds, topics, mount_file
+
+
+@pytest.mark.parametrize("ros1", [False, True])
+def test_a_bag_gives_the_estimates_of_the_direct_path(tmp_path, ros1):
+    from synthetic_recording import write_bag
+
+    ds, topics, mount_file = _bag_inputs(tmp_path)
+    scans = list(ds.scans())
+    bag = write_bag(tmp_path / ("drive.bag" if ros1 else "drive"), scans, topics, ros1=ros1)
+    from_bag = open_dataset(bag, mount_file, velocity_field="doppler")
+    assert {m.sensor_id: (m.x_m, m.y_m) for m in from_bag.mountings.values()} == {
+        sid: (m.x_m, m.y_m) for sid, m in ds.mountings.items()
+    }
+    direct = list(run_planar_odometry(scans, ds.mountings))
+    bagged = list(run_planar_odometry(from_bag.scans(), from_bag.mountings))
+    assert len(bagged) == len(direct)
+    for a, b in zip(direct, bagged):
+        assert b.update.time_s == pytest.approx(a.update.time_s, abs=1e-6)
+        # float32 points in the bag: the same scans to ~1e-6 m/s, the same RANSAC inliers
+        np.testing.assert_allclose(b.update.twist, a.update.twist, atol=1e-4)
+    np.testing.assert_allclose(bagged[-1].pose, direct[-1].pose, atol=1e-3)
+
+
+def test_malformed_bags_get_clear_errors(tmp_path):
+    from synthetic_recording import write_bag
+
+    ds, topics, mount_file = _bag_inputs(tmp_path)
+    scans = list(ds.scans())[:20]
+    bag = write_bag(tmp_path / "ok", scans, topics)
+    wrong = tmp_path / "wrong.json"
+    wrong.write_text(json.dumps({"/no_such_topic": {"x": 1, "y": 0, "yaw": 0}}))
+    with pytest.raises(DataFormatError, match="no topic '/no_such_topic'; the bag has"):
+        open_dataset(bag, wrong)
+    with pytest.raises(DataFormatError, match="no point field 'v_r'; the points have"):
+        list(open_dataset(bag, mount_file, velocity_field="v_r").scans())
+    no_doppler = write_bag(tmp_path / "nodoppler", scans, topics, drop_field="doppler")
+    with pytest.raises(DataFormatError, match="no point field 'doppler'"):
+        list(open_dataset(no_doppler, mount_file).scans())
+    unsorted = write_bag(tmp_path / "unsorted", scans, topics, swap_first_two=True)
+    with pytest.raises(DataFormatError, match="must not go backwards"):
+        list(open_dataset(unsorted, mount_file).scans())
+    with pytest.raises(ConfigError, match="needs a mountings file"):
+        open_dataset(bag)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({topics[1]: {"x": 1}}))
+    with pytest.raises(DataFormatError, match="needs x, y and yaw"):
+        open_dataset(bag, bad)
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "metadata.yaml").write_text("not: a bag\n")
+    with pytest.raises(DataFormatError, match="not a readable ROS bag"):
+        open_dataset(tmp_path / "broken", mount_file)
+
+
+def test_odometry_cli_on_a_bag(tmp_path, capsys):
+    from synthetic_recording import write_bag
+
+    ds, topics, mount_file = _bag_inputs(tmp_path)
+    bag = write_bag(tmp_path / "drive", list(ds.scans()), topics)
+    out = tmp_path / "run"
+    assert main(["odometry", str(bag), "--mountings", str(mount_file), "--out", str(out), "--quiet", "--no-figures"]) == 0
+    text = capsys.readouterr().out
+    assert "scans over" in text and "drift" not in text  # a bag has no reference: no metrics
+    assert not (out / "ground_truth.tum").exists() and "metrics" not in json.loads((out / "results.json").read_text())
+    assert main(["odometry", str(bag), "--out", str(tmp_path / "r2"), "--quiet"]) == 2
+    assert "needs a mountings file" in capsys.readouterr().err
+    seq = tmp_path / "data" / "sequence_1"
+    assert main(["odometry", str(seq), "--velocity-field", "v", "--out", str(tmp_path / "r3"), "--quiet"]) == 2
+    assert "apply to bags only" in capsys.readouterr().err

@@ -9,6 +9,9 @@ kiss-icp's dataloaders feed one pipeline from many data sets.
 * :func:`open_dataset` opens a path and picks the loader from what it finds there.
 * :class:`RadarScenesDataset`: a RadarScenes sequence folder (its recorded detections of all
   four radars; labels are never used) with the car's odometry as ground truth.
+* :class:`~radar_odom.datasets.rosbag.RosbagDataset`: ROS 1 / ROS 2 bags of
+  ``sensor_msgs/PointCloud2`` radar topics with a radial-velocity field, each topic's mounting
+  given (read with ``rosbags``, an optional dependency).
 
 Conventions: the vehicle frame has x forward, y left, z up, origin at the reference point of
 the data set (RadarScenes: the rear axle); a sensor's azimuth is 0 at its boresight and

@@ -144,16 +144,23 @@ class Dataset(Protocol):
         """The reference motion, or None when the recording has none."""
 
 
-def open_dataset(path: str | os.PathLike[str], mountings_path: str | os.PathLike[str] | None = None) -> Dataset:
+def open_dataset(
+    path: str | os.PathLike[str], mountings_path: str | os.PathLike[str] | None = None, **options: object
+) -> Dataset:
     """Open a recording, choosing the loader from its layout.
 
     Parameters
     ----------
     path : path
         A RadarScenes sequence folder (``scenes.json`` and ``radar_data.h5``), or that
-        folder's ``scenes.json`` / ``radar_data.h5``.
+        folder's ``scenes.json`` / ``radar_data.h5``; a ROS 1 bag (``*.bag``) or a ROS 2 bag
+        (a folder with ``metadata.yaml``) of ``sensor_msgs/PointCloud2`` radar topics.
     mountings_path : path, optional
-        A mountings file in the loader's format (RadarScenes: ``sensors.json``).
+        A mountings file in the loader's format (RadarScenes: ``sensors.json``; a bag:
+        ``{"<topic>": {"x": .., "y": .., "yaw": ..}}``, required, it names the radar topics).
+    **options
+        For a bag: ``velocity_field``, ``velocity_sign``, ``xyz_fields`` of
+        :class:`~radar_odom.datasets.rosbag.RosbagDataset`.
 
     Returns
     -------
@@ -170,12 +177,23 @@ def open_dataset(path: str | os.PathLike[str], mountings_path: str | os.PathLike
     p = Path(path)
     if not p.exists():
         raise DataFormatError(f"{p}: no such file or folder")
+    if (p.is_file() and p.suffix == ".bag") or (p.is_dir() and (p / "metadata.yaml").is_file()):
+        from radar_odom.datasets.rosbag import RosbagDataset, read_topic_mountings
+
+        if mountings_path is None:
+            raise ConfigError(
+                f"{p}: a bag needs a mountings file naming its radar topics, "
+                '{"<topic>": {"x": m, "y": m, "yaw": rad}, ...} (--mountings FILE)'
+            )
+        return RosbagDataset(p, read_topic_mountings(mountings_path), **options)  # type: ignore[arg-type]
+    if options:
+        raise ConfigError(f"{p}: options {sorted(options)} apply to bags only")
     folder = p if p.is_dir() else p.parent
     if (folder / "scenes.json").is_file() and (folder / "radar_data.h5").is_file():
         return RadarScenesDataset(folder, mountings_path=mountings_path)
     found = sorted(x.name for x in folder.iterdir())[:8] if folder.is_dir() else []
     raise DataFormatError(
         f"{p}: not a recording this version reads. Expected a RadarScenes sequence folder "
-        f"(scenes.json and radar_data.h5); found {found or 'nothing'}. ROS bags and "
-        "View-of-Delft folders are not read yet (docs/real_recordings.md)."
+        "(scenes.json and radar_data.h5), a ROS 1 bag (*.bag) or a ROS 2 bag folder (metadata.yaml); "
+        f"found {found or 'nothing'}. View-of-Delft folders are not read yet (docs/real_recordings.md)."
     )
