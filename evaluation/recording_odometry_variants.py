@@ -2,7 +2,8 @@
 
     RADARSCENES_DIR=... python evaluation/recording_odometry_variants.py [--sequence DIR]
 
-Rows: the defaults; without the azimuth-scale term of the scans' covariance; with the
+Rows: the defaults; without the azimuth-scale term of the scans' covariance; without (and
+with two other values of) the slip uncertainty in the lateral speed's process noise; with the
 cornering compliance learned by the filter; with the compliance given (0.0045 rad per m/s^2,
 what ``evaluation/side_slip_fit.py`` fits on the drive's reference poses, so not an
 independent result); the side-looking radars only; the front radars only. Writes
@@ -64,6 +65,10 @@ def main() -> None:
     variants = [
         ("defaults", base, None),
         ("no azimuth-scale term (`azimuth_scale_std=0`)", replace(base, scan=replace(base.scan, azimuth_scale_std=0.0)), None),
+        ("no slip uncertainty in the lateral speed (`compliance_uncertainty_rad_per_mps2=0`)",
+         replace(base, filter=replace(base.filter, compliance_uncertainty_rad_per_mps2=0.0)), None),
+        ("slip uncertainty 0.003", replace(base, filter=replace(base.filter, compliance_uncertainty_rad_per_mps2=0.003)), None),
+        ("slip uncertainty 0.006", replace(base, filter=replace(base.filter, compliance_uncertainty_rad_per_mps2=0.006)), None),
         ("compliance learned (`compliance_std_rad_per_mps2=0.005`)",
          replace(base, filter=replace(base.filter, compliance_std_rad_per_mps2=0.005)), None),
         ("compliance given, 0.0045 (*)", replace(base, filter=replace(base.filter, compliance_prior_rad_per_mps2=0.0045)), None),
@@ -86,7 +91,8 @@ def main() -> None:
         rows.append(
             f"| {name} | {m['yaw_rate_rmse_radps']:.4f} | {m['yaw_rate_mean_error_radps']:+.4f} | "
             f"{m['forward_speed_rmse_mps']:.3f} | {m['drift_percent']:.2f} | {m['rpe_100m_m']:.2f} | "
-            f"{m['twist_nees_mean']:.2f} | {m['pose_nees_mean']:.0f} | {res['evaluation_time_offset_s']:+.3f} |"
+            f"{m['twist_nees_mean']:.2f} | {m['pose_nees_mean']:.1f} | {res['evaluation_time_offset_s']:+.3f} | "
+            f"{res['metrics_at_zero_offset']['forward_speed_rmse_mps']:.3f} / {res['metrics_at_zero_offset']['drift_percent']:.2f} |"
         )
         print(rows[-1], flush=True)
     text = (
@@ -95,8 +101,9 @@ def main() -> None:
         f"Deterministic (the RANSAC is seeded per scan). The reference is the recorded odometry, used for the "
         f"metrics only.\n\n"
         "| variant | yaw-rate RMSE [rad/s] | mean yaw-rate error [rad/s] | forward speed RMSE [m/s] | "
-        "drift 100-800 m [%] | RPE 100 m [m] | twist NEES (2 dof) | pose NEES (3 dof) | time offset [s] |\n"
-        "|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
+        "drift 100-800 m [%] | RPE 100 m [m] | twist NEES (2 dof) | pose NEES (3 dof) | time offset [s] | "
+        "at offset 0: speed RMSE [m/s] / drift [%] |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
         "(*) the value `evaluation/side_slip_fit.py` fits on this drive's reference poses: not an independent result.\n"
     )
     write_result("recording_odometry_variants.md", text)

@@ -611,13 +611,15 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
         filter=FilterConfig(compliance_prior_rad_per_mps2=args.cornering_compliance),
     )
     res = run_odometry(dataset, args.out, job, overwrite=args.overwrite, progress=not args.quiet,
-                       figures=not args.no_figures)
+                       figures=not args.no_figures, label=f"--out {args.out}", option="--overwrite")
     print(
         f"{res['scans']} scans over {res['span_s']:.1f} s ({res['scans_valid']} valid, {res['scans_accepted']} "
         f"accepted) in {res['wall_s']:.1f} s ({res['real_time_factor']:.0f}x real time), peak memory "
-        f"{res['peak_memory_mb']:.0f} MB"
+        f"{res['peak_memory_mib']:.0f} MiB"
     )
     m = res.get("metrics")
+    if m is None and res.get("metrics_reason"):
+        print(f"no metrics: {res['metrics_reason']}")
     if m:
         print(
             f"vs {res['reference']} (time offset {res['evaluation_time_offset_s']:+.3f} s, metrics only): "
@@ -625,8 +627,9 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
             f"yaw rate RMSE {m['yaw_rate_rmse_radps']:.4f} rad/s (mean {m['yaw_rate_mean_error_radps']:+.4f}), "
             f"drift {m['drift_percent']:.2f} % (100-800 m), APE {m['ape_m']:.1f} m, RPE 100 m {m['rpe_100m_m']:.2f} m"
         )
-    print(f"wrote {args.out}: trajectory.tum, trajectory.cov, estimates.jsonl, results.json, settings.json"
-          + ("" if m is None else ", ground_truth.tum") + ("" if args.no_figures else ", trajectory.png"))
+    from pathlib import Path
+
+    print(f"wrote {args.out}: {', '.join(sorted(p.name for p in Path(args.out).expanduser().iterdir()))}")
     return 0
 
 

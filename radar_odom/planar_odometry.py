@@ -73,7 +73,7 @@ class ScanVelocityConfig:
     confidence: float = 0.999
     """RANSAC stops once an all-static pair has been drawn with this probability."""
     max_iterations: int = 60
-    """Pairs drawn at most (0.999 at 25 % static detections)."""
+    """Pairs drawn at most (confidence 0.999 down to 34 % static detections, 0.98 at 25 %)."""
     min_inliers: int = 6
     """A scan with fewer static detections is invalid."""
     model_error_mps: float = 0.03
@@ -88,15 +88,22 @@ class ScanVelocityConfig:
     It moves a velocity along the boresight or across it in the magnitude, but a velocity some
     way off the boresight (RadarScenes' front radars, 25 deg) across its direction, which in
     the vehicle frame is the lateral speed that carries the yaw rate. 0.02 (1 deg at the field
-    of view's edge, 50 deg): on RadarScenes sequence 105 it nearly halved the yaw rate's mean
-    error (+0.0059 -> +0.0033 rad/s) and cut its RMSE by 9 % (0.0176 -> 0.0161 rad/s;
+    of view's edge, 50 deg): on RadarScenes sequence 105 it more than halved the yaw rate's mean
+    error (+0.0054 -> +0.0023 rad/s) and cut its RMSE by 11 % (0.0156 -> 0.0139 rad/s;
     ``evaluation/recording_odometry_variants.py``, docs/real_recordings.md)."""
     seed: int = 0
-    """Seed of the RANSAC pairs (the scan's index is added, so results do not depend on order)."""
+    """Seed of the RANSAC pairs, mixed with the scan's radar and time stamp, so that a scan's fit
+    does not depend on which span of the recording is run."""
 
     def __post_init__(self) -> None:
         for name in ("inlier_threshold_mps", "model_error_mps"):
             _positive("ScanVelocityConfig", name, getattr(self, name))
+        for name in ("azimuth_offset_std_rad", "azimuth_scale_std"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"ScanVelocityConfig.{name} must be a finite number >= 0, got {value!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"ScanVelocityConfig.seed must be a non-negative integer, got {self.seed!r}")
         if not (0 < self.confidence < 1):
             raise ConfigError(f"ScanVelocityConfig.confidence must be in (0, 1), got {self.confidence!r}")
         for name in ("max_iterations", "min_inliers"):
@@ -125,7 +132,7 @@ class ScanVelocity:
 _INVALID_VARIANCE = 1e6
 
 
-def scan_velocity(scan: Scan, config: ScanVelocityConfig | None = None, index: int = 0) -> ScanVelocity:
+def scan_velocity(scan: Scan, config: ScanVelocityConfig | None = None) -> ScanVelocity:
     """The sensor's planar velocity from a scan's Doppler profile (Kellner's RANSAC fit).
 
     Parameters
@@ -133,8 +140,6 @@ def scan_velocity(scan: Scan, config: ScanVelocityConfig | None = None, index: i
     scan : Scan
         Detections of one radar cycle (azimuth, radial velocity positive receding).
     config : ScanVelocityConfig, optional
-    index : int
-        Added to ``config.seed`` for this scan's RANSAC pairs.
 
     Returns
     -------
@@ -159,7 +164,7 @@ def scan_velocity(scan: Scan, config: ScanVelocityConfig | None = None, index: i
     a = np.column_stack([np.cos(az[ok]), np.sin(az[ok])])
     if scan.elevation_rad is not None:  # the planar velocity of a level radar: ground projection
         a = a * np.cos(scan.elevation_rad[ok])[:, None]
-    rng = np.random.default_rng(cfg.seed + int(index))
+    rng = np.random.default_rng([cfg.seed, scan.sensor_id, int(round(scan.time_s * 1e6)) & 0xFFFFFFFFFFFF])
     try:
         fit, _ = ransac_doppler_fit(a, vr[ok], cfg.inlier_threshold_mps, rng, cfg.confidence, cfg.max_iterations)
     except EstimationError as exc:
@@ -172,8 +177,9 @@ def scan_velocity(scan: Scan, config: ScanVelocityConfig | None = None, index: i
         inl = fit.inliers
         az_in = az[ok][inl]
         a_in = a[inl]
-        # d v_r / d az of each static detection at the fitted velocity (v_r = -(cos az, sin az) . v)
-        slope = np.sin(az_in) * fit.x[0] - np.cos(az_in) * fit.x[1]
+        # d v_r / d az of each static detection at the fitted velocity (v_r = -a . v, a carrying
+        # the elevation's cos(el) for a radar that measures elevation)
+        slope = (a_in[:, 1] * fit.x[0] - a_in[:, 0] * fit.x[1])
         solve = np.linalg.solve(a_in.T @ a_in, a_in.T)
         s_off, s_scale = solve @ slope, solve @ (slope * az_in)
         cov = cov + cfg.azimuth_offset_std_rad**2 * np.outer(s_off, s_off)
@@ -211,7 +217,7 @@ class FilterConfig:
     filter, learned from the radars' agreement (the lateral speeds the radars see against the
     yaw rate from the left-right difference of their forward speeds). 0 (default): ``D`` held
     at its prior mean. On RadarScenes sequence 105 learning it (std 0.005, passenger cars being
-    at 1-5 deg/g, 0.002-0.009) made the yaw rate worse, 0.0217 against 0.0161 rad/s RMSE
+    at 1-5 deg/g, 0.002-0.009) made the yaw rate worse, 0.0264 against 0.0139 rad/s RMSE
     (``evaluation/recording_odometry_variants.py``): the left-right difference is too weak a
     lever (1.4-1.75 m) to carry it."""
     gate_probability: float = 0.999
@@ -229,16 +235,23 @@ class FilterConfig:
     """The same for the yaw rate [rad/s]."""
     systematic_correlation_s: float = 10.0
     """Correlation time of both [s]."""
-    compliance_uncertainty_rad_per_mps2: float = 0.003
+    twist_error_correlation_s: float = 0.3
+    """Correlation time of the filter's own twist error [s]: the pose integrates it as a
+    process of this correlation, not as noise independent from scan to scan (which would make
+    the pose more certain the more scans arrive, informative or not)."""
+    compliance_uncertainty_rad_per_mps2: float = 0.0045
     """How far the vehicle's true cornering compliance may lie from the one used (held, or
-    the filter's) [rad per m/s^2] (passenger cars span 1-5 deg/g, 0.002-0.009): a slip the
-    model misses makes the radars' lateral speeds read as a yaw rate off by
-    ``dD v_x |v_x| omega / x_r`` (x_r the radars' mean distance ahead of the reference point),
-    which the pose's covariance carries as a systematic yaw-rate error in turns."""
+    the filter's) [rad per m/s^2]: 0.0045 (2.5 deg/g), a usual passenger car's own value, so
+    that a car of 0-5 deg/g is within two standard deviations. In turns the lateral speed's
+    process noise grows by the slip this leaves unexplained, ``dD v_x |v_x| omega``, so the
+    radars' lateral speeds are not all read as yaw rate (the left-right difference of their
+    forward speeds then carries the yaw rate); and the pose's covariance carries what remains
+    as a systematic yaw-rate error ``dD v_x |v_x| omega / x_r`` (x_r the radars' mean distance
+    ahead of the reference point)."""
 
     def __post_init__(self) -> None:
         for name in ("speed_noise", "yaw_rate_noise", "lateral_speed_std_mps", "lateral_correlation_s", "reset_after_s",
-                     "systematic_correlation_s"):
+                     "systematic_correlation_s", "twist_error_correlation_s"):
             _positive("FilterConfig", name, getattr(self, name))
         for name in ("compliance_prior_rad_per_mps2", "compliance_std_rad_per_mps2", "systematic_speed_std_mps",
                      "systematic_yaw_rate_std_radps", "compliance_uncertainty_rad_per_mps2"):
@@ -335,7 +348,7 @@ class PlanarTwistFilter:
         self._ekf.F = np.diag([1.0, decay, 1.0, 1.0])
         self._ekf.Q = np.diag([
             cfg.speed_noise * dt,
-            cfg.lateral_speed_std_mps**2 * (1 - decay**2),
+            self._lateral_variance() * (1 - decay**2),
             cfg.yaw_rate_noise * dt,
             0.0,
         ])
@@ -344,6 +357,14 @@ class PlanarTwistFilter:
         if self._last_accepted is not None and t - self._last_accepted > cfg.reset_after_s:
             self._reset_twist()
             self._last_accepted = None
+
+    def _lateral_variance(self) -> float:
+        """Stationary variance of ``v_y'``: the stated 0.05 m/s, plus in turns the slip the
+        compliance's uncertainty leaves unexplained, ``dD v_x |v_x| omega`` [(m/s)^2]."""
+        cfg = self.config
+        vx, w = float(self._ekf.x[0, 0]), float(self._ekf.x[2, 0])
+        slip = cfg.compliance_uncertainty_rad_per_mps2 * vx * abs(vx) * w
+        return cfg.lateral_speed_std_mps**2 + slip**2
 
     def _h(self, x: NDArray[np.float64], sid: int) -> NDArray[np.float64]:
         """The radar's velocity in its frame predicted from the state (2, 1)."""
@@ -457,8 +478,8 @@ def run_planar_odometry(
     cov[3:, 3:] = np.diag(sys_var)
     lever = max(float(np.mean([abs(m.x_m) for m in filt.mountings.values()])), 0.5)
     prev: TwistUpdate | None = None
-    for k, scan in enumerate(scans):
-        upd = filt.update(scan_velocity(scan, scan_config, k))
+    for scan in scans:
+        upd = filt.update(scan_velocity(scan, scan_config))
         if prev is not None:
             dt = upd.time_s - prev.time_s
             twist = 0.5 * (prev.twist + upd.twist)
@@ -469,7 +490,10 @@ def run_planar_odometry(
             f[:3, :3], f[:3, 3], f[:3, 4] = jp, jt[:, 0], jt[:, 2]
             f[3, 3] = f[4, 4] = decay
             q = np.zeros((5, 5))
-            q[:3, :3] = jt @ (0.5 * (prev.covariance + upd.covariance)) @ jt.T
+            # The twist error is correlated over twist_error_correlation_s: over a step dt the
+            # pose gains 2 tau / dt times what independent errors per step would give.
+            spread = max(2.0 * cfg.twist_error_correlation_s / dt, 1.0) if dt > 0 else 0.0
+            q[:3, :3] = spread * jt @ (0.5 * (prev.covariance + upd.covariance)) @ jt.T
             slip = cfg.compliance_uncertainty_rad_per_mps2 * twist[0] ** 2 * abs(twist[2]) / lever
             target = sys_var + np.array([0.0, slip**2])
             q[3:, 3:] = np.diag(target * (1 - decay**2))

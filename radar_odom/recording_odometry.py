@@ -127,8 +127,8 @@ def planar_metrics(
     inside = (t_ref >= truth.times_s[0]) & (t_ref <= truth.times_s[-1])
     if np.count_nonzero(inside) < 3:
         raise DataFormatError(
-            f"metrics: the reference covers {truth.times_s[0]:.3f}-{truth.times_s[-1]:.3f} s, the scans "
-            f"{times_s[0]:.3f}-{times_s[-1]:.3f} s: fewer than 3 scans overlap"
+            f"metrics: {np.count_nonzero(inside)} scan(s) at {times_s[0]:.3f}-{times_s[-1]:.3f} s lie within the "
+            f"reference's {truth.times_s[0]:.3f}-{truth.times_s[-1]:.3f} s; the metrics need 3"
         )
     keep = inside & np.r_[True, np.diff(times_s) > 0]  # TUM needs strictly increasing times
     t, est, tw, cov = times_s[keep], poses[keep], twists[keep], twist_covariances[keep]
@@ -218,8 +218,8 @@ def _figure(path: Path, t: NDArray[np.float64], poses: NDArray[np.float64], yaw_
     return path
 
 
-def _peak_memory_mb() -> float:
-    """Peak resident memory of this process so far [MB] (``ru_maxrss`` is in kB on Linux)."""
+def _peak_memory_mib() -> float:
+    """Peak resident memory of this process so far [MiB] (``ru_maxrss`` is in KiB on Linux)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -230,8 +230,16 @@ def run_odometry(
     overwrite: bool = False,
     progress: bool = False,
     figures: bool = True,
+    label: str | None = None,
+    option: str = "overwrite=True",
 ) -> dict[str, Any]:
     """Run the online odometry over a recording and write the output folder (module docstring).
+
+    ``wall_s`` and ``peak_memory_mib`` in the results cover the whole call up to writing
+    ``results.json`` (the scans, the metrics, the files and the figure); ``label`` and
+    ``option`` name the folder and the overwrite switch in the errors (the CLI: ``--out DIR``,
+    ``--overwrite``). A span that the reference covers with fewer than 3 scans still writes
+    its trajectory; its ``metrics`` are None with the reason in ``metrics_reason``.
 
     Returns
     -------
@@ -248,11 +256,11 @@ def run_odometry(
 
     job = job or OdometryJob()
     out_path = Path(out).expanduser()
-    check_output_folder(out_path, overwrite)
+    clock = time.perf_counter()
+    check_output_folder(out_path, overwrite, label, option)
     start = dataset.start_s if job.start_s is None else job.start_s
     stop = None if job.duration_s is None else start + job.duration_s
     truth = dataset.ground_truth()
-    clock = time.perf_counter()
     times, poses, twists, covs, pose_covs = [], [], [], [], []
     compliance = (job.filter.compliance_prior_rad_per_mps2, job.filter.compliance_std_rad_per_mps2)
     n_valid = n_accepted = 0
@@ -289,8 +297,10 @@ def run_odometry(
                     "cornering_compliance": list(u.compliance),
                 }) + "\n")
         if not times:
-            raise ConfigError(f"odometry: no scan between {start:.3f} s and {stop if stop is not None else 'the end'}")
-        wall = time.perf_counter() - clock
+            raise ConfigError(
+                f"odometry: no scan between {start:.3f} s and {'the end' if stop is None else f'{stop:.3f} s'}; "
+                f"the recording's scans run from {dataset.start_s:.3f} to {dataset.stop_s:.3f} s"
+            )
         t = np.asarray(times)
         rel, tw, cv = np.asarray(poses), np.asarray(twists), np.asarray(covs)
         offset = estimate_time_offset(t, tw[:, 0], truth) if truth is not None else 0.0
@@ -301,9 +311,6 @@ def run_odometry(
             "scans_valid": int(n_valid),
             "scans_accepted": int(n_accepted),
             "span_s": float(t[-1] - t[0]),
-            "wall_s": wall,
-            "real_time_factor": float((t[-1] - t[0]) / wall) if wall > 0 else math.inf,
-            "peak_memory_mb": _peak_memory_mb(),
             "cornering_compliance": {"estimate": compliance[0], "std": compliance[1]},
             "evaluation_time_offset_s": offset if truth is not None else None,
             "reference": None if truth is None else truth.source,
@@ -314,12 +321,27 @@ def run_odometry(
         _write_trajectory(stage, t, absolute, pose_world)
         ref = ref_rate = None
         if truth is not None:
-            results["metrics"] = planar_metrics(t, absolute, tw, cv, truth, offset, pose_world)
-            ref = _truth_planar(truth, t + offset)
-            ref_rate = truth.interpolate(t + offset)[1]
-            _write_tum(stage / "ground_truth.tum", t, ref)
+            try:
+                results["metrics"] = planar_metrics(t, absolute, tw, cv, truth, offset, pose_world)
+                # The same at no time offset: what the recording's own stamps give.
+                zero = planar_metrics(t, _compose(_truth_planar(truth, t[:1])[0], rel), tw, cv, truth, 0.0)
+                results["metrics_at_zero_offset"] = {
+                    k: zero[k] for k in ("forward_speed_rmse_mps", "yaw_rate_rmse_radps", "yaw_rate_mean_error_radps",
+                                         "drift_percent", "ape_m", "rpe_100m_m")
+                }
+            except DataFormatError as exc:
+                results["metrics"], results["metrics_reason"] = None, str(exc)
+            inside = (t + offset >= truth.times_s[0]) & (t + offset <= truth.times_s[-1])
+            if np.any(inside):
+                ref = _truth_planar(truth, t + offset)
+                ref_rate = truth.interpolate(t + offset)[1]
+                _write_tum(stage / "ground_truth.tum", t[inside], ref[inside])
         if figures:
             _figure(stage / "trajectory.png", t, absolute, tw[:, 2], ref, ref_rate)
+        wall = time.perf_counter() - clock
+        results["wall_s"] = wall
+        results["real_time_factor"] = float((t[-1] - t[0]) / wall) if wall > 0 else math.inf
+        results["peak_memory_mib"] = _peak_memory_mib()
         (stage / "results.json").write_text(json.dumps(_jsonable(results), indent=2) + "\n", encoding="utf-8")
         (stage / "settings.json").write_text(json.dumps(_jsonable(_settings(dataset, job)), indent=2) + "\n", encoding="utf-8")
     return results

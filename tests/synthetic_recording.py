@@ -45,6 +45,7 @@ def write_recording(
     moving_share: float = 0.2,
     reference_lag_s: float = 0.0,
     points_per_scan: int = 80,
+    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> Path:
     """Write ``root/sequence_1`` (and ``root/sensors.json``); returns the sequence folder."""
     rng = np.random.default_rng(seed)
@@ -88,6 +89,12 @@ def write_recording(
     # The reference's clock runs reference_lag_s behind: its sample stamped t holds the state at t - lag.
     true_t = odo_t - reference_lag_s
     poses = truth_poses(np.maximum(true_t, 0.0))
+    x0, y0, yaw0 = initial_pose  # the drive placed in the world: rotated by yaw0, moved to (x0, y0)
+    poses = np.column_stack([
+        x0 + np.cos(yaw0) * poses[:, 0] - np.sin(yaw0) * poses[:, 1],
+        y0 + np.sin(yaw0) * poses[:, 0] + np.cos(yaw0) * poses[:, 1],
+        yaw0 + poses[:, 2],
+    ])
     odo["timestamp"] = ORIGIN_US + np.round(odo_t * 1e6).astype(np.uint64)
     odo["x_seq"], odo["y_seq"], odo["yaw_seq"] = poses[:, 0], poses[:, 1], poses[:, 2]
     odo["vx"], odo["yaw_rate"] = speed(true_t), yaw_rate(true_t)

@@ -73,14 +73,15 @@ def test_azimuth_scale_term_predicts_the_effect_of_an_azimuth_scale_error(headin
     u = np.array([math.cos(math.radians(heading_deg)), math.sin(math.radians(heading_deg))])
     n = np.array([-u[1], u[0]])
     scan = _scan(15.0 * u, n=300, noise=0.03)
-    plain = scan_velocity(scan, ScanVelocityConfig(azimuth_scale_std=0.0))
-    added = scan_velocity(scan, ScanVelocityConfig(azimuth_scale_std=0.02)).covariance - plain.covariance
+    wide = 2.0  # an inlier threshold that keeps every point in both fits: the term is the linear response
+    plain = scan_velocity(scan, ScanVelocityConfig(azimuth_scale_std=0.0, inlier_threshold_mps=wide))
+    added = scan_velocity(scan, ScanVelocityConfig(azimuth_scale_std=0.02, inlier_threshold_mps=wide)).covariance - plain.covariance
     scaled = Scan(0.0, 2, scan.range_m, scan.azimuth_rad * 1.02, scan.radial_velocity_mps)
-    shift = scan_velocity(scaled, ScanVelocityConfig(azimuth_scale_std=0.0)).velocity_mps - plain.velocity_mps
+    shift = scan_velocity(scaled, ScanVelocityConfig(azimuth_scale_std=0.0, inlier_threshold_mps=wide)).velocity_mps - plain.velocity_mps
     for d in (u, n):
         predicted = math.sqrt(d @ added @ d)
         if predicted > 0.05:  # the component the error moves (a few cm/s or more)
-            assert abs(shift @ d) == pytest.approx(predicted, rel=0.45)
+            assert abs(shift @ d) == pytest.approx(predicted, rel=0.1)
         else:
             assert abs(shift @ d) < 0.05
     # A radar whose velocity lies 25 deg off its boresight (RadarScenes' front radars) has the
@@ -147,7 +148,7 @@ def test_multi_radar_filter_tracks_a_known_drive(tmp_path):
     rel = truth[-1] - truth[0]
     pose = recs[-1].pose - recs[0].pose
     distance = float(np.sum(np.hypot(*np.diff(truth[:, :2], axis=0).T)))
-    assert np.hypot(*(pose[:2] - rel[:2])) < 0.01 * distance  # under 1 % of the ~300 m driven
+    assert np.hypot(*(pose[:2] - rel[:2])) < 0.001 * distance  # 0.3 m of the ~300 m driven (measured 0.10 m)
 
 
 def test_filter_is_causal_and_rejects_an_outlier_scan(tmp_path):
@@ -204,7 +205,9 @@ def test_datasets_stream_scans_in_order_with_flat_blocks(tmp_path):
 
 def test_odometry_job_writes_a_run_and_finds_the_reference_lag(tmp_path):
     (tmp_path / "data").mkdir()
-    seq = write_recording(tmp_path / "data", duration_s=20.0, reference_lag_s=0.1)
+    # placed in the world away from the origin and turned, so that the start pose and the
+    # covariance's rotation into the world frame matter
+    seq = write_recording(tmp_path / "data", duration_s=20.0, reference_lag_s=0.1, initial_pose=(500.0, -200.0, 2.0))
     out = tmp_path / "run"
     res = run_odometry(open_dataset(seq), out, OdometryJob(), figures=False)
     for name in ("trajectory.tum", "trajectory.cov", "estimates.jsonl", "ground_truth.tum", "results.json", "settings.json"):
@@ -213,6 +216,11 @@ def test_odometry_job_writes_a_run_and_finds_the_reference_lag(tmp_path):
     m = res["metrics"]
     assert m["yaw_rate_rmse_radps"] < 0.005 and m["forward_speed_rmse_mps"] < 0.04
     assert m["drift_percent"] < 0.3  # measured 0.06 %
+    assert m["ape_m"] < 0.5
+    # No real-world errors here, so the stated systematic terms make the pose's covariance
+    # conservative; it must never be overconfident.
+    assert m["pose_nees_mean"] < 6.0
+    assert res["metrics_at_zero_offset"]["forward_speed_rmse_mps"] > m["forward_speed_rmse_mps"]
     lines = (out / "estimates.jsonl").read_text().splitlines()
     assert len(lines) == res["scans"] and json.loads(lines[0])["sensor_id"] in (1, 2, 3, 4)
     tum = np.loadtxt(out / "trajectory.tum")
@@ -242,13 +250,13 @@ def test_odometry_cli(tmp_path, capsys):
 @pytest.mark.skipif(not REAL_SEQUENCE.is_dir(), reason="RadarScenes sequence_105 not present")
 def test_real_sequence_odometry_span(tmp_path):
     """20 s of the real drive (gentle curves): bounds about twice the values measured at the
-    time of writing (0.05 m/s, 0.012 rad/s), so a regression shows."""
+    time of writing (0.023 m/s, 0.0105 rad/s, offset -0.150 s), so a regression shows."""
     res = run_odometry(open_dataset(REAL_SEQUENCE), tmp_path / "run", OdometryJob(start_s=60.0, duration_s=20.0), figures=False)
     m = res["metrics"]
     assert res["scans_accepted"] > 0.97 * res["scans"]
     assert -0.2 < res["evaluation_time_offset_s"] < 0.0
-    assert m["forward_speed_rmse_mps"] < 0.1
-    assert m["yaw_rate_rmse_radps"] < 0.025
+    assert m["forward_speed_rmse_mps"] < 0.05
+    assert m["yaw_rate_rmse_radps"] < 0.02
 
 
 def _bag_inputs(tmp_path):
@@ -327,3 +335,57 @@ def test_odometry_cli_on_a_bag(tmp_path, capsys):
     seq = tmp_path / "data" / "sequence_1"
     assert main(["odometry", str(seq), "--velocity-field", "v", "--out", str(tmp_path / "r3"), "--quiet"]) == 2
     assert "apply to bags only" in capsys.readouterr().err
+
+
+def test_pose_covariance_does_not_shrink_with_scans_that_add_nothing(tmp_path):
+    """Invalid scans between the valid ones leave the trajectory as it is; they must not make
+    the pose more certain (the twist's error is correlated over time, not new at every scan)."""
+    ds = _synthetic_scans(tmp_path, duration_s=8.0)
+    scans = list(ds.scans())
+    padded = []
+    for a, b in zip(scans, scans[1:] + [None]):
+        padded.append(a)
+        if b is not None:
+            for j in (1, 2, 3):
+                t = a.time_s + j * (b.time_s - a.time_s) / 4
+                padded.append(Scan(t, a.sensor_id, np.ones(2), np.zeros(2), np.zeros(2)))  # 2 detections: invalid
+    base = list(run_planar_odometry(scans, ds.mountings))[-1]
+    more = list(run_planar_odometry(padded, ds.mountings))[-1]
+    np.testing.assert_allclose(more.pose, base.pose, atol=0.05)
+    assert np.trace(more.pose_covariance[:2, :2]) > 0.8 * np.trace(base.pose_covariance[:2, :2])
+    assert more.pose_covariance[2, 2] > 0.8 * base.pose_covariance[2, 2]
+
+
+def test_a_scan_fit_does_not_depend_on_the_span(tmp_path):
+    ds = _synthetic_scans(tmp_path, duration_s=4.0)
+    full = {(s.time_s, s.sensor_id): scan_velocity(s).velocity_mps for s in ds.scans()}
+    for s in ds.scans(2.0, 3.0):
+        np.testing.assert_array_equal(scan_velocity(s).velocity_mps, full[(s.time_s, s.sensor_id)])
+
+
+def test_a_span_without_reference_writes_its_trajectory_and_says_why_no_metrics(tmp_path):
+    seq = write_recording(tmp_path, duration_s=3.0)
+    res = run_odometry(open_dataset(seq), tmp_path / "run", OdometryJob(start_s=1.0, duration_s=0.01), figures=False)
+    assert res["scans"] == 1 and res["metrics"] is None and "need 3" in res["metrics_reason"]
+    assert (tmp_path / "run" / "trajectory.tum").is_file()
+    with pytest.raises(ConfigError, match="scans run from"):
+        run_odometry(open_dataset(seq), tmp_path / "run2", OdometryJob(start_s=50.0), figures=False)
+
+
+def test_the_pose_covariance_turns_with_the_world_start(tmp_path):
+    """The same drive (the same detections) placed in the world turned by 2 rad: the written
+    trajectory and its covariance are the first run's turned by 2 rad."""
+    runs = []
+    for k, yaw0 in enumerate((0.0, 2.0)):
+        (tmp_path / f"d{k}").mkdir()
+        seq = write_recording(tmp_path / f"d{k}", duration_s=5.0, initial_pose=(10.0, 20.0, yaw0))
+        run_odometry(open_dataset(seq), tmp_path / f"r{k}", OdometryJob(), figures=False)
+        runs.append((np.loadtxt(tmp_path / f"r{k}" / "trajectory.tum"), np.loadtxt(tmp_path / f"r{k}" / "trajectory.cov")))
+    c, s = math.cos(2.0), math.sin(2.0)
+    turn = np.array([[c, -s], [s, c]])
+    (tum0, cov0), (tum1, cov1) = runs
+    np.testing.assert_allclose((tum1[:, 1:3] - [10, 20]), (tum0[:, 1:3] - [10, 20]) @ turn.T, atol=1e-6)
+    xy0 = cov0[:, 1:].reshape(-1, 6, 6)[:, :2, :2]
+    xy1 = cov1[:, 1:].reshape(-1, 6, 6)[:, :2, :2]
+    np.testing.assert_allclose(xy1, turn @ xy0 @ turn.T, rtol=1e-6, atol=1e-12)
+    assert np.max(np.abs(xy0[-1, 0, 1])) > 1e-3 * np.trace(xy0[-1])  # a non-trivial test: correlated x, y

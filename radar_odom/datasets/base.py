@@ -71,14 +71,24 @@ class Scan:
     """(n,) elevation above the sensor's x-y plane [rad]; None for a radar that measures none."""
 
     def __post_init__(self) -> None:
-        if not math.isfinite(float(self.time_s)):
+        try:
+            time_s = float(self.time_s)
+        except (TypeError, ValueError):
+            raise DataFormatError(f"Scan.time_s must be a number of seconds, got {self.time_s!r}") from None
+        if not math.isfinite(time_s):
             raise DataFormatError(f"Scan.time_s must be finite, got {self.time_s!r}")
+        object.__setattr__(self, "time_s", time_s)
         n = None
         for name in ("range_m", "azimuth_rad", "radial_velocity_mps", "elevation_rad"):
             value = getattr(self, name)
             if value is None:
+                if name != "elevation_rad":
+                    raise DataFormatError(f"Scan.{name}: expected a 1-D array of detections, got None")
                 continue
-            arr = np.asarray(value, dtype=np.float64)
+            try:
+                arr = np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise DataFormatError(f"Scan.{name}: expected numbers, got {type(value).__name__}") from None
             if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
                 raise DataFormatError(
                     f"Scan.{name}: expected a 1-D array of {n if n is not None else 'n'} detections, got shape {arr.shape}"
