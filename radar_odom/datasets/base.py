@@ -13,38 +13,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from radar_odom.errors import ConfigError, DataFormatError
+from radar_odom.scenes.radarscenes import SensorMounting
 
 __all__ = ["Dataset", "GroundTruth", "Mounting", "Scan", "open_dataset"]
 
 
-@dataclass(frozen=True)
-class Mounting:
-    """Where a radar sits on the vehicle: planar position and yaw in the vehicle frame.
-
-    Raises
-    ------
-    ConfigError
-        If a field is not a finite number.
-    """
-
-    sensor_id: int
-    """The radar's id in its data set."""
-    x_m: float
-    """Position along the vehicle's x axis (forward) [m]."""
-    y_m: float
-    """Position along the vehicle's y axis (left) [m]."""
-    yaw_rad: float
-    """Boresight direction from the vehicle's x axis, counter-clockwise [rad]."""
-
-    def __post_init__(self) -> None:
-        for name in ("x_m", "y_m", "yaw_rad"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float, np.floating)) and math.isfinite(value)):
-                raise ConfigError(f"Mounting.{name} must be a finite number, got {value!r}")
-
-    def rotated(self, delta_yaw_rad: float) -> "Mounting":
-        """The same mounting with its yaw changed by ``delta_yaw_rad`` [rad]."""
-        return Mounting(self.sensor_id, self.x_m, self.y_m, float(self.yaw_rad + delta_yaw_rad))
+Mounting = SensorMounting
+"""Where a radar sits on the vehicle: ``sensor_id``, planar position ``x_m``, ``y_m`` (x
+forward, y left) and boresight ``yaw_rad`` in the vehicle frame (RadarScenes' own mounting
+record serves every loader)."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -52,9 +52,7 @@ class RadarScenesDataset:
         self.sequence: RadarScenesSequence = open_sequence(Path(path), mountings_path)
         self.name = self.sequence.name
         self.block_frames = int(block_frames)
-        self._mountings = {
-            sid: Mounting(sid, m.x_m, m.y_m, m.yaw_rad) for sid, m in self.sequence.mountings.items()
-        }
+        self._mountings: dict[int, Mounting] = dict(self.sequence.mountings)
 
     @property
     def mountings(self) -> Mapping[int, Mounting]:
