@@ -2,7 +2,7 @@
 
     RADARSCENES_DIR=... python evaluation/recording_odometry_variants.py [--sequence DIR]
 
-Rows: the defaults; without the azimuth-scale term of the scans' covariance; without (and
+Rows: the defaults; without the relative mounting yaws; without the azimuth-scale term of the scans' covariance; without (and
 with two other values of) the slip uncertainty in the lateral speed's process noise; with the
 cornering compliance learned by the filter; with the compliance given (0.0045 rad per m/s^2,
 what ``evaluation/side_slip_fit.py`` fits on the drive's reference poses, so not an
@@ -64,6 +64,8 @@ def main() -> None:
     base = OdometryJob()
     variants = [
         ("defaults", base, None),
+        ("mounting yaws not estimated (`mounting_yaw_std_rad=0`)",
+         replace(base, filter=replace(base.filter, mounting_yaw_std_rad=0.0)), None),
         ("no azimuth-scale term (`azimuth_scale_std=0`)", replace(base, scan=replace(base.scan, azimuth_scale_std=0.0)), None),
         ("no slip uncertainty in the lateral speed (`compliance_uncertainty_rad_per_mps2=0`)",
          replace(base, filter=replace(base.filter, compliance_uncertainty_rad_per_mps2=0.0)), None),
@@ -88,6 +90,9 @@ def main() -> None:
                 for f in ("results.json", "settings.json", "trajectory.png"):
                     shutil.copyfile(Path(tmp) / "run" / f, keep / f)
         m = res["metrics"]
+        if k == 0:
+            yaws = res["calibration"]["mounting_yaw_error_rad"]
+            calibration = ", ".join(f"radar {s}: {1e3 * v['estimate']:+.2f} +- {1e3 * v['std']:.2f}" for s, v in yaws.items())
         rows.append(
             f"| {name} | {m['yaw_rate_rmse_radps']:.4f} | {m['yaw_rate_mean_error_radps']:+.4f} | "
             f"{m['forward_speed_rmse_mps']:.3f} | {m['drift_percent']:.2f} | {m['rpe_100m_m']:.2f} | "
@@ -104,7 +109,8 @@ def main() -> None:
         "drift 100-800 m [%] | RPE 100 m [m] | twist NEES (2 dof) | pose NEES (3 dof) | time offset [s] | "
         "at offset 0: speed RMSE [m/s] / drift [%] |\n"
         "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
-        "(*) the value `evaluation/side_slip_fit.py` fits on this drive's reference poses: not an independent result.\n"
+        "(*) the value `evaluation/side_slip_fit.py` fits on this drive's reference poses: not an independent result.\n\n"
+        f"Mounting yaws relative to the radars' mean, estimated by the defaults run [mrad]: {calibration}.\n"
     )
     write_result("recording_odometry_variants.md", text)
 

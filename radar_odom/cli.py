@@ -617,6 +617,11 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
         f"accepted) in {res['wall_s']:.1f} s ({res['real_time_factor']:.0f}x real time), peak memory "
         f"{res['peak_memory_mib']:.0f} MiB"
     )
+    yaws = res["calibration"]["mounting_yaw_error_rad"]
+    if any(v["std"] > 0 for v in yaws.values()):
+        print("mounting yaw relative to the radars' mean [mrad]: " + ", ".join(
+            f"radar {k} {1e3 * v['estimate']:+.2f} +- {1e3 * v['std']:.2f}" for k, v in yaws.items()
+        ))
     m = res.get("metrics")
     if m is None and res.get("metrics_reason"):
         print(f"no metrics: {res['metrics_reason']}")

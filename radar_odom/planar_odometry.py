@@ -88,9 +88,8 @@ class ScanVelocityConfig:
     It moves a velocity along the boresight or across it in the magnitude, but a velocity some
     way off the boresight (RadarScenes' front radars, 25 deg) across its direction, which in
     the vehicle frame is the lateral speed that carries the yaw rate. 0.02 (1 deg at the field
-    of view's edge, 50 deg): on RadarScenes sequence 105 it more than halved the yaw rate's mean
-    error (+0.0054 -> +0.0023 rad/s) and cut its RMSE by 11 % (0.0156 -> 0.0139 rad/s;
-    ``evaluation/recording_odometry_variants.py``, docs/real_recordings.md)."""
+    of view's edge, 50 deg): on RadarScenes sequence 105 it lowered the yaw rate's mean error
+    and the twist's NEES (``evaluation/recording_odometry_variants.py``, docs/real_recordings.md)."""
     seed: int = 0
     """Seed of the RANSAC pairs, mixed with the scan's radar and time stamp, so that a scan's fit
     does not depend on which span of the recording is run."""
@@ -217,9 +216,14 @@ class FilterConfig:
     filter, learned from the radars' agreement (the lateral speeds the radars see against the
     yaw rate from the left-right difference of their forward speeds). 0 (default): ``D`` held
     at its prior mean. On RadarScenes sequence 105 learning it (std 0.005, passenger cars being
-    at 1-5 deg/g, 0.002-0.009) made the yaw rate worse, 0.0264 against 0.0139 rad/s RMSE
-    (``evaluation/recording_odometry_variants.py``): the left-right difference is too weak a
-    lever (1.4-1.75 m) to carry it."""
+    at 1-5 deg/g, 0.002-0.009) made the yaw rate worse (``evaluation/recording_odometry_variants.py``):
+    the left-right difference is too weak a lever (1.4-1.75 m) to carry it."""
+    mounting_yaw_std_rad: float = 0.002
+    """Prior standard deviation of each radar's mounting-yaw error relative to the others' mean
+    [rad]; above 0 these are states of the filter (constants), learned from the radars'
+    agreement. Their mean is held at 0: it cannot be told from a lateral speed. 0: not estimated.
+    On RadarScenes sequence 105 the estimates follow what the reference implies to within
+    0.4 mrad, and the yaw rate's accuracy does not change (docs/real_recordings.md)."""
     gate_probability: float = 0.999
     """A scan whose innovation's chi-square(2) exceeds this quantile is rejected."""
     reset_after_s: float = 1.0
@@ -253,7 +257,8 @@ class FilterConfig:
         for name in ("speed_noise", "yaw_rate_noise", "lateral_speed_std_mps", "lateral_correlation_s", "reset_after_s",
                      "systematic_correlation_s", "twist_error_correlation_s"):
             _positive("FilterConfig", name, getattr(self, name))
-        for name in ("compliance_prior_rad_per_mps2", "compliance_std_rad_per_mps2", "systematic_speed_std_mps",
+        for name in ("compliance_prior_rad_per_mps2", "compliance_std_rad_per_mps2", "mounting_yaw_std_rad",
+                     "systematic_speed_std_mps",
                      "systematic_yaw_rate_std_radps", "compliance_uncertainty_rad_per_mps2"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
@@ -317,12 +322,18 @@ class PlanarTwistFilter:
             raise ConfigError("PlanarTwistFilter: expected at least one mounting, got none")
         self.config = config or FilterConfig()
         self.mountings = dict(mountings)
-        self._rot = {sid: _rotation_t(m.yaw_rad) for sid, m in self.mountings.items()}
+        self._slot = {sid: 4 + j for j, sid in enumerate(sorted(self.mountings))}  # mounting-yaw states
         self._gate = float(chi2.ppf(self.config.gate_probability, 2))
-        self._ekf = ExtendedKalmanFilter(dim_x=4, dim_z=2)
-        self._ekf.x = np.zeros((4, 1))
+        n = 4 + len(self._slot)
+        self._ekf = ExtendedKalmanFilter(dim_x=n, dim_z=2)
+        self._ekf.x = np.zeros((n, 1))
         self._ekf.x[3, 0] = self.config.compliance_prior_rad_per_mps2
-        self._ekf.P = np.diag([*np.square(self.config.initial_std), self.config.compliance_std_rad_per_mps2**2])
+        self._ekf.P = np.zeros((n, n))
+        self._ekf.P[:4, :4] = np.diag([*np.square(self.config.initial_std), self.config.compliance_std_rad_per_mps2**2])
+        m = len(self._slot)
+        # Only the radars' yaws relative to each other: their mean error, which the Doppler
+        # cannot tell from a lateral speed, is held at 0 (a prior without that direction).
+        self._ekf.P[4:, 4:] = self.config.mounting_yaw_std_rad**2 * (np.eye(m) - np.full((m, m), 1.0 / m))
         self._time: float | None = None
         self._last_accepted: float | None = None
 
@@ -345,13 +356,14 @@ class PlanarTwistFilter:
                 f"PlanarTwistFilter: scans must come in time order; got {t:.6f} s after {self._time:.6f} s"
             )
         decay = math.exp(-dt / cfg.lateral_correlation_s)
-        self._ekf.F = np.diag([1.0, decay, 1.0, 1.0])
-        self._ekf.Q = np.diag([
-            cfg.speed_noise * dt,
-            self._lateral_variance() * (1 - decay**2),
-            cfg.yaw_rate_noise * dt,
-            0.0,
-        ])
+        n = self._ekf.x.shape[0]
+        f = np.eye(n)
+        f[1, 1] = decay
+        q = np.zeros((n, n))
+        q[0, 0] = cfg.speed_noise * dt
+        q[1, 1] = self._lateral_variance() * (1 - decay**2)
+        q[2, 2] = cfg.yaw_rate_noise * dt
+        self._ekf.F, self._ekf.Q = f, q
         self._ekf.predict()
         self._time = t
         if self._last_accepted is not None and t - self._last_accepted > cfg.reset_after_s:
@@ -368,20 +380,34 @@ class PlanarTwistFilter:
 
     def _h(self, x: NDArray[np.float64], sid: int) -> NDArray[np.float64]:
         """The radar's velocity in its frame predicted from the state (2, 1)."""
-        vx, vy, w, d = (float(v) for v in x[:, 0])
+        vx, vy, w, d = (float(v) for v in x[:4, 0])
         m = self.mountings[sid]
         car = np.array([vx - w * m.y_m, vy - d * vx * abs(vx) * w + w * m.x_m])
-        return (self._rot[sid] @ car).reshape(2, 1)
+        return (_rotation_t(m.yaw_rad + float(x[self._slot[sid], 0])) @ car).reshape(2, 1)
 
     def _jacobian(self, x: NDArray[np.float64], sid: int) -> NDArray[np.float64]:
-        """(2, 4) d h / d state."""
-        vx, _, w, d = (float(v) for v in x[:, 0])
+        """(2, n) d h / d state."""
+        vx, vy, w, d = (float(v) for v in x[:4, 0])
         m = self.mountings[sid]
-        car = np.array([
+        yaw = m.yaw_rad + float(x[self._slot[sid], 0])
+        car_jac = np.array([
             [1.0, 0.0, -m.y_m, 0.0],
             [-2.0 * d * abs(vx) * w, 1.0, m.x_m - d * vx * abs(vx), -vx * abs(vx) * w],
         ])
-        return self._rot[sid] @ car
+        car = np.array([vx - w * m.y_m, vy - d * vx * abs(vx) * w + w * m.x_m])
+        c, s = math.cos(yaw), math.sin(yaw)
+        out = np.zeros((2, x.shape[0]))
+        out[:, :4] = _rotation_t(yaw) @ car_jac
+        out[:, self._slot[sid]] = np.array([[-s, c], [-c, -s]]) @ car  # d R(yaw)^T / d yaw
+        return out
+
+    @property
+    def mounting_yaw_errors(self) -> dict[int, tuple[float, float]]:
+        """Each radar's estimated mounting-yaw error and its standard deviation [rad]."""
+        return {
+            sid: (float(self._ekf.x[k, 0]), math.sqrt(max(float(self._ekf.P[k, k]), 0.0)))
+            for sid, k in self._slot.items()
+        }
 
     def update(self, measured: ScanVelocity) -> TwistUpdate:
         """Predict to the scan's time and update with its velocity (if valid and within the gate)."""
@@ -413,14 +439,14 @@ class PlanarTwistFilter:
 
     def _twist(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The twist ``(v_x, v_y, omega)`` (the slip put back) and its covariance."""
-        vx, vy, w, d = (float(v) for v in self._ekf.x[:, 0])
+        vx, vy, w, d = (float(v) for v in self._ekf.x[:4, 0])
         jac = np.array([
             [1.0, 0.0, 0.0, 0.0],
             [-2.0 * d * abs(vx) * w, 1.0, -d * vx * abs(vx), -vx * abs(vx) * w],
             [0.0, 0.0, 1.0, 0.0],
         ])
         twist = np.array([vx, vy - d * vx * abs(vx) * w, w])
-        cov = jac @ self._ekf.P @ jac.T
+        cov = jac @ self._ekf.P[:4, :4] @ jac.T
         return twist, (cov + cov.T) / 2
 
 
@@ -467,9 +493,13 @@ def run_planar_odometry(
     scan_config: ScanVelocityConfig | None = None,
     filter_config: FilterConfig | None = None,
     initial_pose: NDArray[np.float64] | None = None,
+    twist_filter: PlanarTwistFilter | None = None,
 ) -> Iterator[OdometryRecord]:
-    """Online odometry over a stream of scans: one record per scan, each from the past only."""
-    filt = PlanarTwistFilter(mountings, filter_config)
+    """Online odometry over a stream of scans: one record per scan, each from the past only.
+
+    ``twist_filter``: a filter to use (its state, e.g. the mounting yaws it learns, can be read
+    afterwards); default a new one from ``mountings`` and ``filter_config``."""
+    filt = twist_filter if twist_filter is not None else PlanarTwistFilter(mountings, filter_config)
     cfg = filt.config
     pose = np.zeros(3) if initial_pose is None else np.asarray(initial_pose, dtype=np.float64).copy()
     # Error state (x, y, yaw, systematic speed error, systematic yaw-rate error).

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from radar_odom.datasets.base import Dataset, GroundTruth
 from radar_odom.errors import ConfigError, DataFormatError
-from radar_odom.planar_odometry import FilterConfig, ScanVelocityConfig, run_planar_odometry
+from radar_odom.planar_odometry import FilterConfig, PlanarTwistFilter, ScanVelocityConfig, run_planar_odometry
 
 __all__ = ["OdometryJob", "estimate_time_offset", "planar_metrics", "run_odometry"]
 
@@ -270,8 +270,9 @@ def run_odometry(
             from tqdm.auto import tqdm
 
             scans = tqdm(scans, desc="scans", unit="scan")
+        twist_filter = PlanarTwistFilter(dataset.mountings, job.filter)
         with open(stage / "estimates.jsonl", "w", encoding="utf-8") as lines:
-            for rec in run_planar_odometry(scans, dataset.mountings, job.scan, job.filter):
+            for rec in run_planar_odometry(scans, dataset.mountings, job.scan, twist_filter=twist_filter):
                 u = rec.update
                 times.append(u.time_s)
                 poses.append(rec.pose)
@@ -312,6 +313,13 @@ def run_odometry(
             "scans_accepted": int(n_accepted),
             "span_s": float(t[-1] - t[0]),
             "cornering_compliance": {"estimate": compliance[0], "std": compliance[1]},
+            "calibration": {
+                "mounting_yaw_error_rad": {
+                    str(sid): {"estimate": e, "std": sd} for sid, (e, sd) in twist_filter.mounting_yaw_errors.items()
+                },
+                "note": "each radar's yaw error relative to the radars' mean (the mean is not observable); "
+                "add it to the mounting's yaw",
+            },
             "evaluation_time_offset_s": offset if truth is not None else None,
             "reference": None if truth is None else truth.source,
         }

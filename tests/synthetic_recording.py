@@ -46,6 +46,7 @@ def write_recording(
     reference_lag_s: float = 0.0,
     points_per_scan: int = 80,
     initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    mounting_yaw_errors_rad: dict[int, float] | None = None,
 ) -> Path:
     """Write ``root/sequence_1`` (and ``root/sensors.json``); returns the sequence folder."""
     rng = np.random.default_rng(seed)
@@ -63,7 +64,8 @@ def write_recording(
     for t, sid in frames:
         m = DEFAULT_MOUNTINGS[sid]
         az = rng.uniform(-1.0, 1.0, points_per_scan)
-        vr = static_radial_velocity(az, m.x_m, m.y_m, m.yaw_rad, speed(t), yaw_rate(t))
+        actual_yaw = m.yaw_rad + (mounting_yaw_errors_rad or {}).get(sid, 0.0)  # sensors.json keeps the nominal
+        vr = static_radial_velocity(az, m.x_m, m.y_m, actual_yaw, speed(t), yaw_rate(t))
         vr = vr + rng.normal(0.0, noise_mps, points_per_scan)
         moving = rng.random(points_per_scan) < moving_share
         vr[moving] = rng.uniform(-15.0, 15.0, np.count_nonzero(moving))

@@ -105,12 +105,12 @@ def test_measurement_matrix_is_the_static_doppler_model():
 
 def test_filter_jacobian_matches_numeric():
     filt = PlanarTwistFilter(MOUNTINGS)
-    x = np.array([[16.0], [0.04], [0.11], [0.004]])
+    x = np.array([[16.0], [0.04], [0.11], [0.004], [0.002], [-0.001], [0.003], [0.0005]])  # + 4 mounting yaws
     for sid in MOUNTINGS:
         analytic = filt._jacobian(x, sid)
-        numeric = np.zeros((2, 4))
-        for i in range(4):
-            d = np.zeros((4, 1))
+        numeric = np.zeros((2, 8))
+        for i in range(8):
+            d = np.zeros((8, 1))
             d[i] = 1e-6
             numeric[:, i] = ((filt._h(x + d, sid) - filt._h(x - d, sid)) / 2e-6)[:, 0]
         np.testing.assert_allclose(analytic, numeric, rtol=1e-6, atol=1e-8)
@@ -389,3 +389,19 @@ def test_the_pose_covariance_turns_with_the_world_start(tmp_path):
     xy1 = cov1[:, 1:].reshape(-1, 6, 6)[:, :2, :2]
     np.testing.assert_allclose(xy1, turn @ xy0 @ turn.T, rtol=1e-6, atol=1e-12)
     assert np.max(np.abs(xy0[-1, 0, 1])) > 1e-3 * np.trace(xy0[-1])  # a non-trivial test: correlated x, y
+
+
+def test_relative_mounting_yaws_are_learned_from_the_radars_agreement(tmp_path):
+    """Radars mounted 2, -1, 0 and 1 mrad off their stated yaws: the filter finds each one's
+    error relative to their mean (1.5, -1.5, -0.5, 0.5 mrad); the mean itself stays unobserved."""
+    injected = {1: 0.002, 2: -0.001, 3: 0.0, 4: 0.001}
+    seq = write_recording(tmp_path, duration_s=20.0, mounting_yaw_errors_rad=injected, noise_mps=0.03)
+    ds = open_dataset(seq)
+    filt = PlanarTwistFilter(ds.mountings)
+    for _ in run_planar_odometry(ds.scans(), ds.mountings, twist_filter=filt):
+        pass
+    mean = np.mean(list(injected.values()))
+    for sid, (est, sd) in filt.mounting_yaw_errors.items():
+        assert est == pytest.approx(injected[sid] - mean, abs=max(3 * sd, 2e-4)), sid
+        assert sd < 5e-4
+    assert sum(e for e, _ in filt.mounting_yaw_errors.values()) == pytest.approx(0.0, abs=1e-9)
