@@ -560,7 +560,7 @@ def _add_odometry_parser(sub: argparse._SubParsersAction) -> None:
         "filter (docs/real_recordings.md) and write trajectory.tum (+ .cov), estimates.jsonl, "
         "results.json (run time, memory and, with a reference: APE, RPE, KITTI drift, yaw-rate error), "
         "ground_truth.tum (with a reference) and trajectory.png into --out. The reference is used for the "
-        "metrics only; bags carry none.",
+        "metrics only (a bag: --reference-topic).",
     )
     od.add_argument(
         "input", metavar="INPUT",
@@ -574,6 +574,10 @@ def _add_odometry_parser(sub: argparse._SubParsersAction) -> None:
     od.add_argument(
         "--velocity-field", default=None, metavar="NAME",
         help="a bag's per-point radial-velocity field (default doppler)",
+    )
+    od.add_argument(
+        "--reference-topic", default=None, metavar="TOPIC",
+        help="a bag's nav_msgs/Odometry topic of the vehicle's reference motion, for the metrics only",
     )
     od.add_argument(
         "--velocity-sign", type=int, choices=[1, -1], default=None,
@@ -604,7 +608,12 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
     from radar_odom.planar_odometry import FilterConfig
     from radar_odom.recording_odometry import OdometryJob, run_odometry
 
-    options = {k: v for k, v in (("velocity_field", args.velocity_field), ("velocity_sign", args.velocity_sign)) if v is not None}
+    options = {
+        k: v for k, v in (
+            ("velocity_field", args.velocity_field), ("velocity_sign", args.velocity_sign),
+            ("reference_topic", args.reference_topic),
+        ) if v is not None
+    }
     dataset = open_dataset(args.input, args.mountings, **options)
     job = OdometryJob(
         start_s=args.start, duration_s=args.duration,

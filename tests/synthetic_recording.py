@@ -110,11 +110,12 @@ def write_recording(
 
 
 def write_bag(path: Path, scans, topic_of_sensor: dict[int, str], ros1: bool = False, drop_field: str | None = None,
-              swap_first_two: bool = False) -> Path:
+              swap_first_two: bool = False, reference_topic: str | None = None) -> Path:
     """Write scans as sensor_msgs/PointCloud2 messages (x, y, z, doppler; float32) to a ROS 2
     bag folder (or a ROS 1 ``.bag`` with ``ros1``); each message stamped with its scan's time.
     ``swap_first_two``: the first two messages keep their places in the bag (receive times)
-    but carry each other's scans, so the header stamps go backwards."""
+    but carry each other's scans, so the header stamps go backwards. ``reference_topic``: the
+    drive's true motion as nav_msgs/Odometry at 50 Hz (pose from the origin, yaw 0 at start)."""
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import Writer as Writer2
     from rosbags.typesys import Stores, get_typestore
@@ -146,4 +147,31 @@ def write_bag(path: Path, scans, topic_of_sensor: dict[int, str], ros1: bool = F
             )
             data = ts.serialize_ros1(msg, msgtype) if ros1 else ts.serialize_cdr(msg, msgtype)
             w.write(conns[scan.sensor_id], int(round(t_received * 1e9)) + 1, data)
+        if reference_topic is not None:
+            odo_type = "nav_msgs/msg/Odometry"
+            conn = w.add_connection(reference_topic, odo_type, typestore=ts)
+            t_ref = np.arange(0.0, max(received) + 0.2, 0.02)
+            poses = truth_poses(t_ref)
+            for t, (x, y, yaw) in zip(t_ref, poses):
+                sec = int(np.floor(t))
+                msg = types[odo_type](
+                    header=header(stamp=stamp(sec=sec, nanosec=int(round((t - sec) * 1e9))), frame_id="odom"),
+                    child_frame_id="base_link",
+                    pose=types["geometry_msgs/msg/PoseWithCovariance"](
+                        pose=types["geometry_msgs/msg/Pose"](
+                            position=types["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+                            orientation=types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2))),
+                        ),
+                        covariance=np.zeros(36),
+                    ),
+                    twist=types["geometry_msgs/msg/TwistWithCovariance"](
+                        twist=types["geometry_msgs/msg/Twist"](
+                            linear=types["geometry_msgs/msg/Vector3"](x=float(speed(t)), y=0.0, z=0.0),
+                            angular=types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(yaw_rate(t))),
+                        ),
+                        covariance=np.zeros(36),
+                    ),
+                )
+                data = ts.serialize_ros1(msg, odo_type) if ros1 else ts.serialize_cdr(msg, odo_type)
+                w.write(conn, int(round(t * 1e9)) + 1, data)
     return path

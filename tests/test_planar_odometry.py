@@ -405,3 +405,21 @@ def test_relative_mounting_yaws_are_learned_from_the_radars_agreement(tmp_path):
         assert est == pytest.approx(injected[sid] - mean, abs=max(3 * sd, 2e-4)), sid
         assert sd < 5e-4
     assert sum(e for e, _ in filt.mounting_yaw_errors.values()) == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("ros1", [False, True])
+def test_a_bag_with_a_reference_topic_gets_metrics(tmp_path, ros1):
+    from synthetic_recording import write_bag
+
+    ds, topics, mount_file = _bag_inputs(tmp_path)
+    bag = write_bag(tmp_path / ("drive.bag" if ros1 else "drive"), list(ds.scans()), topics, ros1=ros1, reference_topic="/odom")
+    direct = run_odometry(ds, tmp_path / "direct", OdometryJob(), figures=False)["metrics"]
+    bagged = run_odometry(open_dataset(bag, mount_file, reference_topic="/odom"), tmp_path / "bag", OdometryJob(), figures=False)
+    m = bagged["metrics"]
+    assert "nav_msgs/Odometry" in bagged["reference"]
+    for key in ("yaw_rate_rmse_radps", "forward_speed_rmse_mps", "ape_m", "rpe_1s_m"):
+        assert m[key] == pytest.approx(direct[key], rel=1e-3), key  # the same reference, read from the bag
+    with pytest.raises(DataFormatError, match="no reference topic '/gps'"):
+        open_dataset(bag, mount_file, reference_topic="/gps")
+    with pytest.raises(DataFormatError, match="expected nav_msgs/Odometry"):
+        open_dataset(bag, mount_file, reference_topic=topics[1])

@@ -146,7 +146,7 @@ def open_dataset(
         A mountings file in the loader's format (RadarScenes: ``sensors.json``; a bag:
         ``{"<topic>": {"x": .., "y": .., "yaw": ..}}``, required, it names the radar topics).
     **options
-        For a bag: ``velocity_field``, ``velocity_sign``, ``xyz_fields`` of
+        For a bag: ``velocity_field``, ``velocity_sign``, ``xyz_fields``, ``reference_topic`` of
         :class:`~radar_odom.datasets.rosbag.RosbagDataset`.
 
     Returns

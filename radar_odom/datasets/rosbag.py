@@ -104,6 +104,10 @@ class RosbagDataset:
         approaching.
     xyz_fields : tuple of str
         The coordinates' field names.
+    reference_topic : str, optional
+        A ``nav_msgs/Odometry`` topic of the vehicle's reference motion (pose in its world
+        frame, twist in the vehicle frame: ``twist.linear.x`` the forward speed,
+        ``twist.angular.z`` the yaw rate), for the metrics only; its header stamps must increase.
 
     Raises
     ------
@@ -120,6 +124,7 @@ class RosbagDataset:
         velocity_field: str = "doppler",
         velocity_sign: int = 1,
         xyz_fields: tuple[str, str, str] = ("x", "y", "z"),
+        reference_topic: str | None = None,
     ) -> None:
         try:
             from rosbags.highlevel import AnyReader  # noqa: F401
@@ -134,8 +139,17 @@ class RosbagDataset:
         self._topics = dict(mountings)
         self._fields = (*xyz_fields, velocity_field)
         self._sign = int(velocity_sign)
+        self._reference = reference_topic
         with self._reader() as reader:
             present = {c.topic: c.msgtype for c in reader.connections}
+            if reference_topic is not None:
+                if reference_topic not in present:
+                    raise DataFormatError(f"{self.path}: no reference topic {reference_topic!r}; the bag has {sorted(present)}")
+                if present[reference_topic] not in ("nav_msgs/msg/Odometry", "nav_msgs/Odometry"):
+                    raise DataFormatError(
+                        f"{self.path}: reference topic {reference_topic!r} holds {present[reference_topic]}, "
+                        "expected nav_msgs/Odometry"
+                    )
             for topic in self._topics:
                 if topic not in present:
                     raise DataFormatError(f"{self.path}: no topic {topic!r}; the bag has {sorted(present)}")
@@ -212,8 +226,42 @@ class RosbagDataset:
                 )
 
     def ground_truth(self) -> GroundTruth | None:
-        """None: reading a reference trajectory from a bag is not supported yet."""
-        return None
+        """The ``reference_topic``'s motion (None without one): planar poses (x, y and the yaw of
+        the orientation), forward speed and yaw rate at its header stamps.
+
+        Raises
+        ------
+        DataFormatError
+            Fewer than 2 messages, or stamps that do not increase.
+        """
+        if self._reference is None:
+            return None
+        from radar_odom.scenes.radarscenes import planar_pose_matrices
+
+        rows = []
+        with self._reader() as reader:
+            conns = [c for c in reader.connections if c.topic == self._reference]
+            for conn, _, raw in reader.messages(connections=conns):
+                msg = reader.deserialize(raw, conn.msgtype)
+                q = msg.pose.pose.orientation
+                yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+                rows.append((
+                    float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec),
+                    msg.pose.pose.position.x, msg.pose.pose.position.y, yaw,
+                    msg.twist.twist.linear.x, msg.twist.twist.angular.z,
+                ))
+        table = np.array(rows, dtype=np.float64).reshape(-1, 6)
+        if table.shape[0] < 2 or np.any(np.diff(table[:, 0]) <= 0):
+            raise DataFormatError(
+                f"{self.path}: reference topic {self._reference!r} needs at least 2 messages with increasing "
+                f"header stamps, got {table.shape[0]}"
+            )
+        yaw = np.unwrap(table[:, 3])
+        return GroundTruth(
+            times_s=table[:, 0], poses=planar_pose_matrices(table[:, 1], table[:, 2], yaw),
+            forward_speed_mps=table[:, 4], yaw_rate_radps=table[:, 5],
+            source=f"{self._reference} (nav_msgs/Odometry)",
+        )
 
 
 class _Closing:
