@@ -451,16 +451,12 @@ class PlanarTwistFilter:
 
 
 def integrate_planar(pose: NDArray[np.float64], twist: NDArray[np.float64], dt: float) -> NDArray[np.float64]:
-    """Planar pose (x, y, yaw) after moving with a constant body twist (v_x, v_y, omega) for dt."""
-    vx, vy, w = (float(v) for v in twist)
-    phi = w * dt
-    if abs(phi) < 1e-9:
-        a, b = dt, 0.5 * w * dt * dt
-    else:
-        a, b = math.sin(phi) / w, (1 - math.cos(phi)) / w
-    dx, dy = a * vx - b * vy, b * vx + a * vy  # the arc in the start frame
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.array([pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy, pose[2] + phi])
+    """Planar pose (x, y, yaw) after moving with a constant body twist (v_x, v_y, omega) for dt
+    (the SE(2) exponential; the RadarScenes loader's arc, :func:`radar_odom.scenes.radarscenes._arc`)."""
+    from radar_odom.scenes.radarscenes import _arc
+
+    x, y, yaw = _arc(*(np.float64(v) for v in pose), *(np.float64(v) for v in twist), np.float64(dt))
+    return np.array([x, y, yaw], dtype=np.float64)
 
 
 def _pose_jacobians(pose: NDArray[np.float64], twist: NDArray[np.float64], dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
