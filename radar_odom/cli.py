@@ -576,6 +576,10 @@ def _add_odometry_parser(sub: argparse._SubParsersAction) -> None:
         help="a bag's per-point radial-velocity field (default doppler)",
     )
     od.add_argument(
+        "--reference", default=None, metavar="FILE.tum",
+        help="a TUM trajectory of the vehicle to compare with (replaces the recording's own reference)",
+    )
+    od.add_argument(
         "--reference-topic", default=None, metavar="TOPIC",
         help="a bag's nav_msgs/Odometry topic of the vehicle's reference motion, for the metrics only",
     )
@@ -604,7 +608,7 @@ def _add_odometry_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_odometry(args: argparse.Namespace) -> int:
-    from radar_odom.datasets import open_dataset
+    from radar_odom.datasets import open_dataset, read_tum_reference
     from radar_odom.planar_odometry import FilterConfig
     from radar_odom.recording_odometry import OdometryJob, run_odometry
 
@@ -619,8 +623,10 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
         start_s=args.start, duration_s=args.duration,
         filter=FilterConfig(compliance_prior_rad_per_mps2=args.cornering_compliance),
     )
+    reference = None if args.reference is None else read_tum_reference(args.reference)
     res = run_odometry(dataset, args.out, job, overwrite=args.overwrite, progress=not args.quiet,
-                       figures=not args.no_figures, label=f"--out {args.out}", option="--overwrite")
+                       figures=not args.no_figures, label=f"--out {args.out}", option="--overwrite",
+                       reference=reference)
     print(
         f"{res['scans']} scans over {res['span_s']:.1f} s ({res['scans_valid']} valid, {res['scans_accepted']} "
         f"accepted) in {res['wall_s']:.1f} s ({res['real_time_factor']:.0f}x real time), peak memory "

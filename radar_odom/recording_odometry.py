@@ -232,13 +232,15 @@ def run_odometry(
     figures: bool = True,
     label: str | None = None,
     option: str = "overwrite=True",
+    reference: GroundTruth | None = None,
 ) -> dict[str, Any]:
     """Run the online odometry over a recording and write the output folder (module docstring).
 
     ``wall_s`` and ``peak_memory_mib`` in the results cover the whole call up to writing
     ``results.json`` (the scans, the metrics, the files and the figure); ``label`` and
     ``option`` name the folder and the overwrite switch in the errors (the CLI: ``--out DIR``,
-    ``--overwrite``). A span that the reference covers with fewer than 3 scans still writes
+    ``--overwrite``). ``reference`` replaces the recording's own reference (e.g.
+    :func:`radar_odom.datasets.read_tum_reference`). A span that the reference covers with fewer than 3 scans still writes
     its trajectory; its ``metrics`` are None with the reason in ``metrics_reason``.
 
     Returns
@@ -260,7 +262,7 @@ def run_odometry(
     check_output_folder(out_path, overwrite, label, option)
     start = dataset.start_s if job.start_s is None else job.start_s
     stop = None if job.duration_s is None else start + job.duration_s
-    truth = dataset.ground_truth()
+    truth = reference if reference is not None else dataset.ground_truth()
     times, poses, twists, covs, pose_covs = [], [], [], [], []
     compliance = (job.filter.compliance_prior_rad_per_mps2, job.filter.compliance_std_rad_per_mps2)
     n_valid = n_accepted = 0

@@ -423,3 +423,31 @@ def test_a_bag_with_a_reference_topic_gets_metrics(tmp_path, ros1):
         open_dataset(bag, mount_file, reference_topic="/gps")
     with pytest.raises(DataFormatError, match="expected nav_msgs/Odometry"):
         open_dataset(bag, mount_file, reference_topic=topics[1])
+
+
+def test_a_tum_reference_replaces_the_recordings_own(tmp_path, capsys):
+    """The recording's reference written as a TUM file and read back (speed and yaw rate from
+    the poses' differences) gives the same trajectory metrics."""
+    from radar_odom.datasets import read_tum_reference
+
+    seq = write_recording(tmp_path, duration_s=8.0)
+    ds = open_dataset(seq)
+    truth = ds.ground_truth()
+    tum = tmp_path / "reference.tum"
+    yaw = np.arctan2(truth.poses[:, 1, 0], truth.poses[:, 0, 0])
+    np.savetxt(tum, np.column_stack([truth.times_s, truth.poses[:, 0, 3], truth.poses[:, 1, 3], np.zeros_like(yaw),
+                                     np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)]))
+    ref = read_tum_reference(tum)
+    np.testing.assert_allclose(ref.forward_speed_mps[1:-1], truth.forward_speed_mps[1:-1], atol=0.01)
+    np.testing.assert_allclose(ref.yaw_rate_radps[1:-1], truth.yaw_rate_radps[1:-1], atol=1e-3)
+    own = run_odometry(ds, tmp_path / "own", OdometryJob(), figures=False)["metrics"]
+    other = run_odometry(ds, tmp_path / "tum", OdometryJob(), figures=False, reference=ref)
+    assert other["reference"] == "reference.tum (TUM)"
+    for key in ("ape_m", "rpe_1s_m", "yaw_rate_rmse_radps"):
+        assert other["metrics"][key] == pytest.approx(own[key], rel=0.01), key
+    assert main(["odometry", str(seq), "--reference", str(tum), "--out", str(tmp_path / "cli"), "--quiet", "--no-figures"]) == 0
+    assert "reference.tum (TUM)" in capsys.readouterr().out
+    bad = tmp_path / "bad.tum"
+    bad.write_text("1 0 0 0 0 0 0 1\n")
+    with pytest.raises(DataFormatError, match="at least 3 poses"):
+        read_tum_reference(bad)

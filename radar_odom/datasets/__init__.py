@@ -27,7 +27,8 @@ from radar_odom.datasets.base import (
     Mounting,
     Scan,
     open_dataset,
+    read_tum_reference,
 )
 from radar_odom.datasets.radarscenes import RadarScenesDataset
 
-__all__ = ["Dataset", "GroundTruth", "Mounting", "RadarScenesDataset", "Scan", "open_dataset"]
+__all__ = ["Dataset", "GroundTruth", "Mounting", "RadarScenesDataset", "Scan", "open_dataset", "read_tum_reference"]

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from radar_odom.errors import ConfigError, DataFormatError
 from radar_odom.scenes.radarscenes import SensorMounting
 
-__all__ = ["Dataset", "GroundTruth", "Mounting", "Scan", "open_dataset"]
+__all__ = ["Dataset", "GroundTruth", "Mounting", "Scan", "open_dataset", "read_tum_reference"]
 
 
 Mounting = SensorMounting
@@ -103,6 +103,39 @@ class GroundTruth:
             np.interp(t, self.times_s, self.forward_speed_mps),
             np.interp(t, self.times_s, self.yaw_rate_radps),
         )
+
+
+def read_tum_reference(path: str | os.PathLike[str]) -> GroundTruth:
+    """A reference trajectory from a TUM file (``t x y z qx qy qz qw``, read by evo), as planar motion.
+
+    The poses are projected on the x-y plane (yaw of the orientation); the forward speed and
+    the yaw rate are the central differences of consecutive poses (the displacement in the
+    vehicle's frame over the interval, and the change of yaw), so the reference's own noise is
+    in them. Raises :class:`DataFormatError` for an unreadable file, fewer than 3 poses or
+    times that do not increase.
+    """
+    from evo.tools import file_interface
+
+    p = Path(path)
+    try:
+        traj = file_interface.read_tum_trajectory_file(str(p))
+    except Exception as exc:  # evo raises its own FileInterfaceException and others
+        raise DataFormatError(f"{p}: not a readable TUM trajectory ({exc})") from None
+    t = np.asarray(traj.timestamps, dtype=np.float64)
+    if t.size < 3 or np.any(np.diff(t) <= 0):
+        raise DataFormatError(f"{p}: a reference needs at least 3 poses at increasing times, got {t.size}")
+    poses = np.asarray(traj.poses_se3, dtype=np.float64)
+    yaw = np.unwrap(np.arctan2(poses[:, 1, 0], poses[:, 0, 0]))
+    xy = poses[:, :2, 3]
+    # central differences of the planar motion, in the vehicle frame at each sample
+    dxy = np.gradient(xy, t, axis=0)
+    forward = np.cos(yaw) * dxy[:, 0] + np.sin(yaw) * dxy[:, 1]
+    planar = np.zeros_like(poses)
+    c, s = np.cos(yaw), np.sin(yaw)
+    planar[:, 0, 0], planar[:, 0, 1], planar[:, 1, 0], planar[:, 1, 1] = c, -s, s, c
+    planar[:, 2, 2] = planar[:, 3, 3] = 1.0
+    planar[:, :2, 3] = xy
+    return GroundTruth(t, planar, forward, np.gradient(yaw, t), source=f"{p.name} (TUM)")
 
 
 @runtime_checkable
