@@ -4,8 +4,9 @@
 :func:`radar_odom.planar_odometry.run_planar_odometry` and writes into one output folder
 (written beside the target and renamed into place only when complete, as the main job's)::
 
-    trajectory.tum      vehicle poses (t x y z qx qy qz qw), one per scan, starting at the
-                        ground truth's pose when there is one, else at the origin
+    trajectory.tum      vehicle poses (t x y z qx qy qz qw), one per scan, through the
+                        reference's pose at the first scan it covers when there is one,
+                        else from the origin
     trajectory.cov      each pose's (6, 6) covariance, row by row (x y z, rotations; the
                         planar filter's lower bound, see radar_odom.planar_odometry)
     estimates.jsonl     one line per scan: time, radar, the scan's own velocity fit with its
@@ -100,6 +101,22 @@ def _compose(start: NDArray[np.float64], relative: NDArray[np.float64]) -> NDArr
         start[1] + s * relative[:, 0] + c * relative[:, 1],
         start[2] + relative[:, 2],
     ])
+
+
+def _anchored(rel: NDArray[np.float64], times_s: NDArray[np.float64], truth: GroundTruth | None,
+              offset_s: float) -> tuple[NDArray[np.float64], float]:
+    """The trajectory placed in the reference's world: it passes through the reference's pose at
+    the first scan the reference covers (the origin without a reference); returns the poses and
+    the yaw of the rotation applied."""
+    if truth is None:
+        return rel.copy(), 0.0
+    inside = np.flatnonzero(times_s + offset_s >= truth.times_s[0])
+    k0 = int(inside[0]) if inside.size else 0
+    anchor = _truth_planar(truth, times_s[k0 : k0 + 1] + offset_s)[0]
+    c, s = math.cos(rel[k0, 2]), math.sin(rel[k0, 2])
+    d = rel - rel[k0]
+    local = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]])  # rel[k0]^-1 rel
+    return _compose(anchor, local), float(anchor[2] - rel[k0, 2])
 
 
 def planar_metrics(
@@ -307,8 +324,7 @@ def run_odometry(
         t = np.asarray(times)
         rel, tw, cv = np.asarray(poses), np.asarray(twists), np.asarray(covs)
         offset = estimate_time_offset(t, tw[:, 0], truth) if truth is not None else 0.0
-        origin = _truth_planar(truth, t[:1] + offset)[0] if truth is not None else np.zeros(3)
-        absolute = _compose(origin, rel)
+        absolute, turn_yaw = _anchored(rel, t, truth, offset)
         results: dict[str, Any] = {
             "scans": int(t.size),
             "scans_valid": int(n_valid),
@@ -325,7 +341,7 @@ def run_odometry(
             "evaluation_time_offset_s": offset if truth is not None else None,
             "reference": None if truth is None else truth.source,
         }
-        c, s_ = math.cos(origin[2]), math.sin(origin[2])
+        c, s_ = math.cos(turn_yaw), math.sin(turn_yaw)
         turn = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
         pose_world = turn @ np.asarray(pose_covs) @ turn.T
         _write_trajectory(stage, t, absolute, pose_world)
@@ -334,7 +350,7 @@ def run_odometry(
             try:
                 results["metrics"] = planar_metrics(t, absolute, tw, cv, truth, offset, pose_world)
                 # The same at no time offset: what the recording's own stamps give.
-                zero = planar_metrics(t, _compose(_truth_planar(truth, t[:1])[0], rel), tw, cv, truth, 0.0)
+                zero = planar_metrics(t, _anchored(rel, t, truth, 0.0)[0], tw, cv, truth, 0.0)
                 results["metrics_at_zero_offset"] = {
                     k: zero[k] for k in ("forward_speed_rmse_mps", "yaw_rate_rmse_radps", "yaw_rate_mean_error_radps",
                                          "drift_percent", "ape_m", "rpe_100m_m")

@@ -451,3 +451,17 @@ def test_a_tum_reference_replaces_the_recordings_own(tmp_path, capsys):
     bad.write_text("1 0 0 0 0 0 0 1\n")
     with pytest.raises(DataFormatError, match="at least 3 poses"):
         read_tum_reference(bad)
+
+
+def test_the_trajectory_starts_on_the_reference_where_the_reference_starts(tmp_path):
+    """A reference whose clock leads the radars' by 0.1 s (as RadarScenes' does by 0.125 s)
+    covers the first scans only from 0.1 s on: the trajectory is anchored on the reference's
+    pose at the first scan it covers, not at a pose clamped to the reference's start."""
+    seq = write_recording(tmp_path, duration_s=10.0, reference_lag_s=-0.1)
+    res = run_odometry(open_dataset(seq), tmp_path / "run", OdometryJob(), figures=False)
+    assert res["evaluation_time_offset_s"] == pytest.approx(-0.1, abs=0.02)
+    tum = np.loadtxt(tmp_path / "run" / "trajectory.tum")
+    ref = np.loadtxt(tmp_path / "run" / "ground_truth.tum")
+    first = int(np.searchsorted(tum[:, 0], ref[0, 0]))
+    np.testing.assert_allclose(tum[first, 1:3], ref[0, 1:3], atol=1e-6)
+    assert res["metrics"]["ape_m"] < 0.2  # 1.5 m (0.1 s at 15 m/s) with the start clamped
