@@ -2,9 +2,10 @@
 
     RADARSCENES_DIR=... python evaluation/recording_odometry_variants.py [--sequence DIR]
 
-Rows: the defaults; without the relative mounting yaws; without the azimuth-scale term of the scans' covariance; without (and
-with two other values of) the slip uncertainty in the lateral speed's process noise; with the
-cornering compliance learned by the filter; with the compliance given (0.0045 rad per m/s^2,
+Rows: the defaults; without the relative mounting yaws; without the azimuth-scale term of the
+scans' covariance; without (and with another value of) the slip uncertainty in the lateral
+speed's process noise; without the slip's mean, and without both; with the cornering
+compliance learned by the filter; with the compliance given (0.0045 rad per m/s^2,
 what ``evaluation/side_slip_fit.py`` fits on the drive's reference poses, so not an
 independent result); the side-looking radars only; the front radars only. Writes
 ``evaluation/results/recording_odometry_variants.md`` and, for the defaults, the run's
@@ -69,10 +70,13 @@ def main() -> None:
         ("no azimuth-scale term (`azimuth_scale_std=0`)", replace(base, scan=replace(base.scan, azimuth_scale_std=0.0)), None),
         ("no slip uncertainty in the lateral speed (`compliance_uncertainty_rad_per_mps2=0`)",
          replace(base, filter=replace(base.filter, compliance_uncertainty_rad_per_mps2=0.0)), None),
-        ("slip uncertainty 0.003", replace(base, filter=replace(base.filter, compliance_uncertainty_rad_per_mps2=0.003)), None),
-        ("slip uncertainty 0.006", replace(base, filter=replace(base.filter, compliance_uncertainty_rad_per_mps2=0.006)), None),
+        ("slip uncertainty 0.0045", replace(base, filter=replace(base.filter, compliance_uncertainty_rad_per_mps2=0.0045)), None),
         ("compliance learned (`compliance_std_rad_per_mps2=0.005`)",
          replace(base, filter=replace(base.filter, compliance_std_rad_per_mps2=0.005)), None),
+        ("no slip mean (`compliance_prior_rad_per_mps2=0`)",
+         replace(base, filter=replace(base.filter, compliance_prior_rad_per_mps2=0.0)), None),
+        ("neither slip mean nor its uncertainty (both 0)",
+         replace(base, filter=replace(base.filter, compliance_prior_rad_per_mps2=0.0, compliance_uncertainty_rad_per_mps2=0.0)), None),
         ("compliance given, 0.0045 (*)", replace(base, filter=replace(base.filter, compliance_prior_rad_per_mps2=0.0045)), None),
         ("side radars only (1, 4)", base, {1, 4}),
         ("front radars only (2, 3)", base, {2, 3}),

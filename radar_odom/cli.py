@@ -597,8 +597,9 @@ def _add_odometry_parser(sub: argparse._SubParsersAction) -> None:
     od.add_argument("--start", type=_finite_float, default=None, metavar="S", help="first scan time [s]")
     od.add_argument("--duration", type=_positive_float, default=None, metavar="D", help="span [s] (default: to the end)")
     od.add_argument(
-        "--cornering-compliance", type=float, default=0.0, metavar="D",
-        help="the vehicle's rear-axle cornering compliance [rad per m/s^2] (default 0: no slip model)",
+        "--cornering-compliance", type=float, default=None, metavar="D",
+        help="the vehicle's rear-axle cornering compliance [rad per m/s^2] (default 0.0053, 3 deg/g, a "
+        "passenger car; 0: no slip)",
     )
     od.add_argument("--out", type=_output_folder, required=True, help="output folder (new or empty unless --overwrite)")
     od.add_argument("--overwrite", action="store_true", help="replace an earlier odometry run's folder whole")
@@ -621,7 +622,8 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
     dataset = open_dataset(args.input, args.mountings, **options)
     job = OdometryJob(
         start_s=args.start, duration_s=args.duration,
-        filter=FilterConfig(compliance_prior_rad_per_mps2=args.cornering_compliance),
+        filter=FilterConfig() if args.cornering_compliance is None
+        else FilterConfig(compliance_prior_rad_per_mps2=args.cornering_compliance),
     )
     reference = None if args.reference is None else read_tum_reference(args.reference)
     res = run_odometry(dataset, args.out, job, overwrite=args.overwrite, progress=not args.quiet,

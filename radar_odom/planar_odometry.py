@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 from radar_odom.datasets.base import Mounting, Scan
 from radar_odom.egomotion.robust import ransac_doppler_fit
 from radar_odom.errors import ConfigError, DataFormatError, EstimationError
+from radar_odom.fusion.base import VehicleModel
 
 __all__ = [
     "FilterConfig",
@@ -207,10 +208,12 @@ class FilterConfig:
     cornering slip's mean [m/s]."""
     lateral_correlation_s: float = 0.5
     """Correlation time of that lateral speed [s]."""
-    compliance_prior_rad_per_mps2: float = 0.0
+    compliance_prior_rad_per_mps2: float = VehicleModel().slip_compliance_rad_per_mps2
     """Prior mean of the rear-axle cornering compliance ``D`` [rad per m/s^2]: in a turn the
     reference point slips outwards, ``v_y = -D v_x |v_x| omega`` (a slip angle proportional
-    to the lateral acceleration)."""
+    to the lateral acceleration). Default the fusion's stated passenger car
+    (:class:`~radar_odom.fusion.base.VehicleModel`: 3 deg/g, 0.0053, the middle of 1.5-4.5
+    deg/g), whose lateral statement this is."""
     compliance_std_rad_per_mps2: float = 0.0
     """Prior standard deviation of ``D`` [rad per m/s^2]; above 0, ``D`` is a state of the
     filter, learned from the radars' agreement (the lateral speeds the radars see against the
@@ -223,7 +226,7 @@ class FilterConfig:
     [rad]; above 0 these are states of the filter (constants), learned from the radars'
     agreement. Their mean is held at 0: it cannot be told from a lateral speed. 0: not estimated.
     On RadarScenes sequence 105 the estimates follow what the reference implies to within
-    0.4 mrad, and the yaw rate's accuracy does not change (docs/real_recordings.md)."""
+    0.35 mrad, and the drift is lower with them (docs/real_recordings.md)."""
     gate_probability: float = 0.999
     """A scan whose innovation's chi-square(2) exceeds this quantile is rejected."""
     reset_after_s: float = 1.0
@@ -243,10 +246,10 @@ class FilterConfig:
     """Correlation time of the filter's own twist error [s]: the pose integrates it as a
     process of this correlation, not as noise independent from scan to scan (which would make
     the pose more certain the more scans arrive, informative or not)."""
-    compliance_uncertainty_rad_per_mps2: float = 0.0045
+    compliance_uncertainty_rad_per_mps2: float = VehicleModel().slip_compliance_std_rad_per_mps2
     """How far the vehicle's true cornering compliance may lie from the one used (held, or
-    the filter's) [rad per m/s^2]: 0.0045 (2.5 deg/g), a usual passenger car's own value, so
-    that a car of 0-5 deg/g is within two standard deviations. In turns the lateral speed's
+    the filter's) [rad per m/s^2]: default the fusion's stated 1.5 deg/g (0.0027,
+    :class:`~radar_odom.fusion.base.VehicleModel`). In turns the lateral speed's
     process noise grows by the slip this leaves unexplained, ``dD v_x |v_x| omega``, so the
     radars' lateral speeds are not all read as yaw rate (the left-right difference of their
     forward speeds then carries the yaw rate); and the pose's covariance carries what remains

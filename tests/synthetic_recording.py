@@ -1,7 +1,8 @@
 """A RadarScenes-layout recording of detections simulated from a known planar drive (for tests).
 
-Four radars mounted as the RadarScenes car's; each sees static points spread over its field
-of view, whose radial velocities follow the static Doppler model with Gaussian noise, plus a
+The car slips outwards in turns at its rear axle as the fusion's stated passenger car does
+(:data:`COMPLIANCE`). Four radars mounted as the RadarScenes car's; each sees static points
+spread over its field of view, whose radial velocities follow the static Doppler model with Gaussian noise, plus a
 share of moving points with random radial velocities. The odometry holds the true forward
 speed and yaw rate, sampled at 50 Hz, and the poses integrated from them; its time stamps
 can be offset from the radars' by ``reference_lag_s``.
@@ -15,9 +16,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from radar_odom.fusion.base import VehicleModel
 from radar_odom.scenes.radarscenes import DEFAULT_MOUNTINGS, ODOMETRY_FIELDS, RADAR_DATA_FIELDS, STATIC_LABEL, static_radial_velocity
 
 ORIGIN_US = 1_000_000
+
+
+COMPLIANCE = VehicleModel().slip_compliance_rad_per_mps2
+"""The simulated car's rear-axle cornering compliance: the fusion's stated passenger car."""
 
 
 def speed(t):
@@ -28,12 +34,20 @@ def yaw_rate(t):
     return 0.08 * np.sin(2 * np.pi * t / 12.0)
 
 
+def lateral_speed(t):
+    """The rear axle's outward slip in turns, ``-D vx |vx| wz``."""
+    return -COMPLIANCE * speed(t) * np.abs(speed(t)) * yaw_rate(t)
+
+
 def truth_poses(t: np.ndarray, dt: float = 1e-3) -> np.ndarray:
-    """(n, 3) planar poses (x, y, yaw) of the drive at times t (fine Euler integration from 0)."""
+    """(n, 3) planar poses (x, y, yaw) of the drive at times t (fine midpoint integration from 0)."""
     grid = np.arange(0.0, float(np.max(t)) + 2 * dt, dt)
-    yaw = np.concatenate([[0.0], np.cumsum(yaw_rate(grid[:-1] + dt / 2) * dt)])
-    x = np.concatenate([[0.0], np.cumsum(speed(grid[:-1] + dt / 2) * np.cos(yaw[:-1] + yaw_rate(grid[:-1]) * dt / 2) * dt)])
-    y = np.concatenate([[0.0], np.cumsum(speed(grid[:-1] + dt / 2) * np.sin(yaw[:-1] + yaw_rate(grid[:-1]) * dt / 2) * dt)])
+    mid = grid[:-1] + dt / 2
+    yaw = np.concatenate([[0.0], np.cumsum(yaw_rate(mid) * dt)])
+    heading = yaw[:-1] + yaw_rate(grid[:-1]) * dt / 2
+    vx, vy = speed(mid), lateral_speed(mid)
+    x = np.concatenate([[0.0], np.cumsum((vx * np.cos(heading) - vy * np.sin(heading)) * dt)])
+    y = np.concatenate([[0.0], np.cumsum((vx * np.sin(heading) + vy * np.cos(heading)) * dt)])
     return np.column_stack([np.interp(t, grid, x), np.interp(t, grid, y), np.interp(t, grid, yaw)])
 
 
@@ -65,7 +79,7 @@ def write_recording(
         m = DEFAULT_MOUNTINGS[sid]
         az = rng.uniform(-1.0, 1.0, points_per_scan)
         actual_yaw = m.yaw_rad + (mounting_yaw_errors_rad or {}).get(sid, 0.0)  # sensors.json keeps the nominal
-        vr = static_radial_velocity(az, m.x_m, m.y_m, actual_yaw, speed(t), yaw_rate(t))
+        vr = static_radial_velocity(az, m.x_m, m.y_m, actual_yaw, speed(t), yaw_rate(t), lateral_speed(t))
         vr = vr + rng.normal(0.0, noise_mps, points_per_scan)
         moving = rng.random(points_per_scan) < moving_share
         vr[moving] = rng.uniform(-15.0, 15.0, np.count_nonzero(moving))

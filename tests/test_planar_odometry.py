@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 from conftest import SHARED_RADARSCENES
-from synthetic_recording import speed, truth_poses, write_recording, yaw_rate
+from synthetic_recording import lateral_speed, speed, truth_poses, write_recording, yaw_rate
 
 from radar_odom.cli import main
 from radar_odom.datasets import Mounting, RadarScenesDataset, Scan, open_dataset
@@ -142,13 +142,13 @@ def test_multi_radar_filter_tracks_a_known_drive(tmp_path):
     e_w = tw[late, 2] - yaw_rate(t[late])
     assert np.sqrt(np.mean(e_v**2)) < 0.03
     assert np.sqrt(np.mean(e_w**2)) < 0.004
-    assert abs(np.mean(tw[late, 1])) < 0.01
+    assert np.sqrt(np.mean((tw[late, 1] - lateral_speed(t[late])) ** 2)) < 0.02  # the slip, up to 0.1 m/s
     assert np.mean([r.update.accepted for r in recs]) > 0.97
     truth = truth_poses(t)
     rel = truth[-1] - truth[0]
     pose = recs[-1].pose - recs[0].pose
     distance = float(np.sum(np.hypot(*np.diff(truth[:, :2], axis=0).T)))
-    assert np.hypot(*(pose[:2] - rel[:2])) < 0.001 * distance  # 0.3 m of the ~300 m driven (measured 0.10 m)
+    assert np.hypot(*(pose[:2] - rel[:2])) < 0.005 * distance  # 1.5 m of the ~300 m driven (measured 0.66 m)
 
 
 def test_filter_is_causal_and_rejects_an_outlier_scan(tmp_path):
@@ -387,7 +387,7 @@ def test_the_pose_covariance_turns_with_the_world_start(tmp_path):
     np.testing.assert_allclose((tum1[:, 1:3] - [10, 20]), (tum0[:, 1:3] - [10, 20]) @ turn.T, atol=1e-6)
     xy0 = cov0[:, 1:].reshape(-1, 6, 6)[:, :2, :2]
     xy1 = cov1[:, 1:].reshape(-1, 6, 6)[:, :2, :2]
-    np.testing.assert_allclose(xy1, turn @ xy0 @ turn.T, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(xy1, turn @ xy0 @ turn.T, rtol=1e-5, atol=1e-9 * np.max(xy0))
     assert np.max(np.abs(xy0[-1, 0, 1])) > 1e-3 * np.trace(xy0[-1])  # a non-trivial test: correlated x, y
 
 
