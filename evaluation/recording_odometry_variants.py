@@ -29,6 +29,7 @@ from _bench import RESULTS, machine, write_result  # noqa: E402
 from _scenes import scene_source  # noqa: E402
 
 from radar_odom.datasets import RadarScenesDataset  # noqa: E402
+from radar_odom.fusion.base import VehicleModel  # noqa: E402
 from radar_odom.recording_odometry import OdometryJob, run_odometry  # noqa: E402
 
 
@@ -57,6 +58,11 @@ class _OnlySensors:
         return self._inner.ground_truth()
 
 
+def _vehicle(job: OdometryJob, **vehicle: float) -> OdometryJob:
+    """The job with its filter's vehicle statement changed."""
+    return replace(job, filter=replace(job.filter, vehicle=VehicleModel(**vehicle)))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     p.add_argument("--sequence", default=None, help="a sequence folder (default: RADARSCENES_DIR/sequence_105)")
@@ -68,16 +74,13 @@ def main() -> None:
         ("mounting yaws not estimated (`mounting_yaw_std_rad=0`)",
          replace(base, filter=replace(base.filter, mounting_yaw_std_rad=0.0)), None),
         ("no azimuth-scale term (`azimuth_scale_std=0`)", replace(base, scan=replace(base.scan, azimuth_scale_std=0.0)), None),
-        ("no slip uncertainty in the lateral speed (`compliance_uncertainty_rad_per_mps2=0`)",
-         replace(base, filter=replace(base.filter, compliance_uncertainty_rad_per_mps2=0.0)), None),
-        ("slip uncertainty 0.0045", replace(base, filter=replace(base.filter, compliance_uncertainty_rad_per_mps2=0.0045)), None),
+        ("no compliance uncertainty (`VehicleModel(slip_compliance_std_rad_per_mps2=1e-9)`)", _vehicle(base, slip_compliance_std_rad_per_mps2=1e-9), None),
+        ("compliance uncertainty 0.0045", _vehicle(base, slip_compliance_std_rad_per_mps2=0.0045), None),
         ("compliance learned (`compliance_std_rad_per_mps2=0.005`)",
          replace(base, filter=replace(base.filter, compliance_std_rad_per_mps2=0.005)), None),
-        ("no slip mean (`compliance_prior_rad_per_mps2=0`)",
-         replace(base, filter=replace(base.filter, compliance_prior_rad_per_mps2=0.0)), None),
-        ("neither slip mean nor its uncertainty (both 0)",
-         replace(base, filter=replace(base.filter, compliance_prior_rad_per_mps2=0.0, compliance_uncertainty_rad_per_mps2=0.0)), None),
-        ("compliance given, 0.0045 (*)", replace(base, filter=replace(base.filter, compliance_prior_rad_per_mps2=0.0045)), None),
+        ("no slip mean (`--cornering-compliance 0`)", _vehicle(base, slip_compliance_rad_per_mps2=0.0), None),
+        ("no slip mean nor uncertainty", _vehicle(base, slip_compliance_rad_per_mps2=0.0, slip_compliance_std_rad_per_mps2=1e-9), None),
+        ("compliance given, 0.0045 (*)", _vehicle(base, slip_compliance_rad_per_mps2=0.0045), None),
         ("side radars only (1, 4)", base, {1, 4}),
         ("front radars only (2, 3)", base, {2, 3}),
     ]

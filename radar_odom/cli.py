@@ -610,6 +610,7 @@ def _add_odometry_parser(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_odometry(args: argparse.Namespace) -> int:
     from radar_odom.datasets import open_dataset, read_tum_reference
+    from radar_odom.fusion.base import VehicleModel
     from radar_odom.planar_odometry import FilterConfig
     from radar_odom.recording_odometry import OdometryJob, run_odometry
 
@@ -623,7 +624,7 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
     job = OdometryJob(
         start_s=args.start, duration_s=args.duration,
         filter=FilterConfig() if args.cornering_compliance is None
-        else FilterConfig(compliance_prior_rad_per_mps2=args.cornering_compliance),
+        else FilterConfig(vehicle=VehicleModel(slip_compliance_rad_per_mps2=args.cornering_compliance)),
     )
     reference = None if args.reference is None else read_tum_reference(args.reference)
     res = run_odometry(dataset, args.out, job, overwrite=args.overwrite, progress=not args.quiet,

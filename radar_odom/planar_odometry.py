@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -203,17 +203,18 @@ class FilterConfig:
     1.4 m/s^2 within a second."""
     yaw_rate_noise: float = 0.02
     """Yaw-rate random walk [(rad/s)^2 per s]: yaw accelerations of about 0.14 rad/s^2."""
-    lateral_speed_std_mps: float = 0.05
-    """Stationary standard deviation of the reference point's lateral speed about the
-    cornering slip's mean [m/s]."""
+    vehicle: VehicleModel = field(default_factory=VehicleModel)
+    """The vehicle's lateral statement, the fusion's (:meth:`~radar_odom.fusion.base.VehicleModel.lateral`):
+    the reference point slips outwards in turns, ``v_y = -D0 v_x |v_x| omega`` (``D0`` the
+    rear-axle cornering compliance, default 3 deg/g, the middle of passenger cars'
+    1.5-4.5 deg/g, ``D``'s prior mean here), with a standard deviation that grows with the
+    speed on a straight road (thrust angle, camber, crosswind) and with the compliance's
+    uncertainty in turns (1.5 deg/g): the stationary spread of the lateral speed's
+    deviation ``v_y'``. The pose's covariance carries the compliance's uncertainty as a
+    systematic yaw-rate error ``sD v_x |v_x| omega / x_r`` (x_r the radars' mean distance
+    ahead of the reference point)."""
     lateral_correlation_s: float = 0.5
-    """Correlation time of that lateral speed [s]."""
-    compliance_prior_rad_per_mps2: float = VehicleModel().slip_compliance_rad_per_mps2
-    """Prior mean of the rear-axle cornering compliance ``D`` [rad per m/s^2]: in a turn the
-    reference point slips outwards, ``v_y = -D v_x |v_x| omega`` (a slip angle proportional
-    to the lateral acceleration). Default the fusion's stated passenger car
-    (:class:`~radar_odom.fusion.base.VehicleModel`: 3 deg/g, 0.0053, the middle of 1.5-4.5
-    deg/g), whose lateral statement this is."""
+    """Correlation time of the lateral speed's deviation ``v_y'`` [s]."""
     compliance_std_rad_per_mps2: float = 0.0
     """Prior standard deviation of ``D`` [rad per m/s^2]; above 0, ``D`` is a state of the
     filter, learned from the radars' agreement (the lateral speeds the radars see against the
@@ -246,23 +247,15 @@ class FilterConfig:
     """Correlation time of the filter's own twist error [s]: the pose integrates it as a
     process of this correlation, not as noise independent from scan to scan (which would make
     the pose more certain the more scans arrive, informative or not)."""
-    compliance_uncertainty_rad_per_mps2: float = VehicleModel().slip_compliance_std_rad_per_mps2
-    """How far the vehicle's true cornering compliance may lie from the one used (held, or
-    the filter's) [rad per m/s^2]: default the fusion's stated 1.5 deg/g (0.0027,
-    :class:`~radar_odom.fusion.base.VehicleModel`). In turns the lateral speed's
-    process noise grows by the slip this leaves unexplained, ``dD v_x |v_x| omega``, so the
-    radars' lateral speeds are not all read as yaw rate (the left-right difference of their
-    forward speeds then carries the yaw rate); and the pose's covariance carries what remains
-    as a systematic yaw-rate error ``dD v_x |v_x| omega / x_r`` (x_r the radars' mean distance
-    ahead of the reference point)."""
 
     def __post_init__(self) -> None:
-        for name in ("speed_noise", "yaw_rate_noise", "lateral_speed_std_mps", "lateral_correlation_s", "reset_after_s",
+        if not isinstance(self.vehicle, VehicleModel):
+            raise ConfigError(f"FilterConfig.vehicle must be a VehicleModel, got {type(self.vehicle).__name__}")
+        for name in ("speed_noise", "yaw_rate_noise", "lateral_correlation_s", "reset_after_s",
                      "systematic_correlation_s", "twist_error_correlation_s"):
             _positive("FilterConfig", name, getattr(self, name))
-        for name in ("compliance_prior_rad_per_mps2", "compliance_std_rad_per_mps2", "mounting_yaw_std_rad",
-                     "systematic_speed_std_mps",
-                     "systematic_yaw_rate_std_radps", "compliance_uncertainty_rad_per_mps2"):
+        for name in ("compliance_std_rad_per_mps2", "mounting_yaw_std_rad", "systematic_speed_std_mps",
+                     "systematic_yaw_rate_std_radps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ConfigError(f"FilterConfig.{name} must be a finite number >= 0, got {value!r}")
@@ -330,7 +323,7 @@ class PlanarTwistFilter:
         n = 4 + len(self._slot)
         self._ekf = ExtendedKalmanFilter(dim_x=n, dim_z=2)
         self._ekf.x = np.zeros((n, 1))
-        self._ekf.x[3, 0] = self.config.compliance_prior_rad_per_mps2
+        self._ekf.x[3, 0] = self.config.vehicle.slip_compliance_rad_per_mps2
         self._ekf.P = np.zeros((n, n))
         self._ekf.P[:4, :4] = np.diag([*np.square(self.config.initial_std), self.config.compliance_std_rad_per_mps2**2])
         m = len(self._slot)
@@ -374,12 +367,10 @@ class PlanarTwistFilter:
             self._last_accepted = None
 
     def _lateral_variance(self) -> float:
-        """Stationary variance of ``v_y'``: the stated 0.05 m/s, plus in turns the slip the
-        compliance's uncertainty leaves unexplained, ``dD v_x |v_x| omega`` [(m/s)^2]."""
-        cfg = self.config
-        vx, w = float(self._ekf.x[0, 0]), float(self._ekf.x[2, 0])
-        slip = cfg.compliance_uncertainty_rad_per_mps2 * vx * abs(vx) * w
-        return cfg.lateral_speed_std_mps**2 + slip**2
+        """Stationary variance of ``v_y'`` [(m/s)^2]: the vehicle's lateral statement's, at the
+        current forward speed and yaw rate."""
+        _, std = self.config.vehicle.lateral(float(self._ekf.x[0, 0]), float(self._ekf.x[2, 0]))
+        return std**2
 
     def _h(self, x: NDArray[np.float64], sid: int) -> NDArray[np.float64]:
         """The radar's velocity in its frame predicted from the state (2, 1)."""
@@ -523,7 +514,7 @@ def run_planar_odometry(
             # pose gains 2 tau / dt times what independent errors per step would give.
             spread = max(2.0 * cfg.twist_error_correlation_s / dt, 1.0) if dt > 0 else 0.0
             q[:3, :3] = spread * jt @ (0.5 * (prev.covariance + upd.covariance)) @ jt.T
-            slip = cfg.compliance_uncertainty_rad_per_mps2 * twist[0] ** 2 * abs(twist[2]) / lever
+            slip = cfg.vehicle.slip_compliance_std_rad_per_mps2 * twist[0] ** 2 * abs(twist[2]) / lever
             target = sys_var + np.array([0.0, slip**2])
             q[3:, 3:] = np.diag(target * (1 - decay**2))
             cov = f @ cov @ f.T + q

@@ -281,7 +281,7 @@ def run_odometry(
     stop = None if job.duration_s is None else start + job.duration_s
     truth = reference if reference is not None else dataset.ground_truth()
     times, poses, twists, covs, pose_covs = [], [], [], [], []
-    compliance = (job.filter.compliance_prior_rad_per_mps2, job.filter.compliance_std_rad_per_mps2)
+    compliance = (job.filter.vehicle.slip_compliance_rad_per_mps2, job.filter.compliance_std_rad_per_mps2)
     n_valid = n_accepted = 0
     with _staged_folder(out_path, overwrite) as stage:
         scans = dataset.scans(start, stop)
