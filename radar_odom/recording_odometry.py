@@ -149,15 +149,14 @@ def planar_metrics(
         )
     keep = inside & np.r_[True, np.diff(times_s) > 0]  # TUM needs strictly increasing times
     t, est, tw, cov = times_s[keep], poses[keep], twists[keep], twist_covariances[keep]
+    ref = _truth_planar(truth, t + offset_s)
     pose_nees = math.nan
     if pose_covariances is not None:
-        ref_all = _truth_planar(truth, t + offset_s)
-        d = est - ref_all
+        d = est - ref
         pc = pose_covariances[keep]
         ok = np.linalg.eigvalsh(pc)[:, 0] > 1e-15  # the first pose has none
         if np.any(ok):
             pose_nees = float(np.mean(np.einsum("ki,kij,kj->k", d[ok], np.linalg.inv(pc[ok]), d[ok])))
-    ref = _truth_planar(truth, t + offset_s)
     speed, yaw_rate = truth.interpolate(t + offset_s)
     e_speed, e_yaw = tw[:, 0] - speed, tw[:, 2] - yaw_rate
     err = np.column_stack([e_speed, e_yaw])
