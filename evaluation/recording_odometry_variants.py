@@ -2,7 +2,8 @@
 
     RADARSCENES_DIR=... python evaluation/recording_odometry_variants.py [--sequence DIR]
 
-Rows: the defaults; without the relative mounting yaws; without the azimuth-scale term of the
+Rows: the defaults; the Doppler alone (no scan-to-scan registration); registrations with a
+wider azimuth-sweep limit, and with twice their model error; without the relative mounting yaws; without the azimuth-scale term of the
 scans' covariance; without (and with another value of) the slip uncertainty in the lateral
 speed's process noise; without the slip's mean, and without both; with the cornering
 compliance learned by the filter; with the compliance given (0.0045 rad per m/s^2,
@@ -71,6 +72,11 @@ def main() -> None:
     base = OdometryJob()
     variants = [
         ("defaults", base, None),
+        ("Doppler alone, no registration (`--no-registration`)", replace(base, registration=None), None),
+        ("registrations up to an azimuth sweep of 0.08 rad (`max_azimuth_sweep_rad=0.08`)",
+         replace(base, registration=replace(base.registration, max_azimuth_sweep_rad=0.08)), None),
+        ("registrations' model error doubled (`yaw_model_error_rad=0.005`)",
+         replace(base, registration=replace(base.registration, yaw_model_error_rad=0.005)), None),
         ("mounting yaws not estimated (`mounting_yaw_std_rad=0`)",
          replace(base, filter=replace(base.filter, mounting_yaw_std_rad=0.0)), None),
         ("no azimuth-scale term (`azimuth_scale_std=0`)", replace(base, scan=replace(base.scan, azimuth_scale_std=0.0)), None),
@@ -99,9 +105,11 @@ def main() -> None:
         m = res["metrics"]
         if k == 0:
             yaws = res["calibration"]["mounting_yaw_error_rad"]
+            registrations, scans = res["registrations_accepted"], res["scans"]
             calibration = ", ".join(f"radar {s}: {1e3 * v['estimate']:+.2f} +- {1e3 * v['std']:.2f}" for s, v in yaws.items())
         rows.append(
-            f"| {name} | {m['yaw_rate_rmse_radps']:.4f} | {m['yaw_rate_mean_error_radps']:+.4f} | "
+            f"| {name} | {m['yaw_rate_rmse_radps']:.4f} | {m['yaw_rate_window_rmse_radps']['1']:.4f} / "
+            f"{m['yaw_rate_window_rmse_radps']['10']:.4f} | {m['yaw_rate_mean_error_radps']:+.4f} | "
             f"{m['forward_speed_rmse_mps']:.3f} | {m['drift_percent']:.2f} | {m['rpe_100m_m']:.2f} | "
             f"{m['twist_nees_mean']:.2f} | {m['pose_nees_mean']:.1f} | {res['evaluation_time_offset_s']:+.3f} | "
             f"{res['metrics_at_zero_offset']['forward_speed_rmse_mps']:.3f} / {res['metrics_at_zero_offset']['drift_percent']:.2f} |"
@@ -112,12 +120,13 @@ def main() -> None:
         f"Machine: {machine()}. Command: `RADARSCENES_DIR=... python evaluation/recording_odometry_variants.py`. "
         f"Deterministic (the RANSAC is seeded per scan). The reference is the recorded odometry, used for the "
         f"metrics only.\n\n"
-        "| variant | yaw-rate RMSE [rad/s] | mean yaw-rate error [rad/s] | forward speed RMSE [m/s] | "
-        "drift 100-800 m [%] | RPE 100 m [m] | twist NEES (2 dof) | pose NEES (3 dof) | time offset [s] | "
-        "at offset 0: speed RMSE [m/s] / drift [%] |\n"
-        "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
+        "| variant | yaw-rate RMSE [rad/s] | over 1 s / 10 s windows [rad/s] | mean yaw-rate error [rad/s] | "
+        "forward speed RMSE [m/s] | drift 100-800 m [%] | RPE 100 m [m] | twist NEES (2 dof) | pose NEES (3 dof) | "
+        "time offset [s] | at offset 0: speed RMSE [m/s] / drift [%] |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
         "(*) the value `evaluation/side_slip_fit.py` fits on this drive's reference poses: not an independent result.\n\n"
-        f"Mounting yaws relative to the radars' mean, estimated by the defaults run [mrad]: {calibration}.\n"
+        f"Mounting yaws relative to the radars' mean, estimated by the defaults run [mrad]: {calibration}. "
+        f"Registrations accepted by the defaults run: {registrations} of {scans} scans.\n"
     )
     write_result("recording_odometry_variants.md", text)
 

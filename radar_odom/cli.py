@@ -601,6 +601,10 @@ def _add_odometry_parser(sub: argparse._SubParsersAction) -> None:
         help="the vehicle's rear-axle cornering compliance [rad per m/s^2] (default 0.0053, 3 deg/g, a "
         "passenger car; 0: no slip)",
     )
+    od.add_argument(
+        "--no-registration", action="store_true",
+        help="the Doppler alone: do not register each radar's scan against its previous one for the yaw rate",
+    )
     od.add_argument("--out", type=_output_folder, required=True, help="output folder (new or empty unless --overwrite)")
     od.add_argument("--overwrite", action="store_true", help="replace an earlier odometry run's folder whole")
     od.add_argument("--no-figures", action="store_true", help="skip trajectory.png")
@@ -613,6 +617,7 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
     from radar_odom.fusion.base import VehicleModel
     from radar_odom.planar_odometry import FilterConfig
     from radar_odom.recording_odometry import OdometryJob, run_odometry
+    from radar_odom.scan_registration import RegistrationConfig
 
     options = {
         k: v for k, v in (
@@ -625,6 +630,7 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
         start_s=args.start, duration_s=args.duration,
         filter=FilterConfig() if args.cornering_compliance is None
         else FilterConfig(vehicle=VehicleModel(slip_compliance_rad_per_mps2=args.cornering_compliance)),
+        registration=None if args.no_registration else RegistrationConfig(),
     )
     reference = None if args.reference is None else read_tum_reference(args.reference)
     res = run_odometry(dataset, args.out, job, overwrite=args.overwrite, progress=not args.quiet,
@@ -635,6 +641,8 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
         f"accepted) in {res['wall_s']:.1f} s ({res['real_time_factor']:.0f}x real time), peak memory "
         f"{res['peak_memory_mib']:.0f} MiB"
     )
+    if not args.no_registration:
+        print(f"{res['registrations_accepted']} scan-to-scan registrations gave the yaw rate")
     yaws = res["calibration"]["mounting_yaw_error_rad"]
     if any(v["std"] > 0 for v in yaws.values()):
         print("mounting yaw relative to the radars' mean [mrad]: " + ", ".join(

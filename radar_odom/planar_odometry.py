@@ -1,46 +1,49 @@
-"""Odometry from recorded radar detections: Doppler velocity per scan, several radars, one twist filter.
+"""Odometry from recorded radar detections: Doppler velocity per scan, registration, several radars, one twist filter.
 
 The path by which a recording of detections (RadarScenes, and any loader of
 :mod:`radar_odom.datasets`) becomes a trajectory; docs/real_recordings.md states the models.
 
-1. :func:`scan_velocity`: each scan's static world gives the sensor's planar velocity over
-   ground by RANSAC on the Doppler profile (Kellner et al. 2013; ``v_r = -u . v_s``) and least
-   squares on the inliers, with its covariance plus the errors common to the scan's
-   detections (``model_error_mps``, and the fit's response to an azimuth-scale error,
-   ``azimuth_scale_std``), which do not average out over detections.
-2. :class:`PlanarTwistFilter`: an extended Kalman filter (filterpy) on the vehicle's planar
-   twist at its reference point and the cornering compliance, ``(v_x, v_y', omega, D)``.
-   Stated dynamics: the forward speed and the yaw rate are random walks; the lateral speed is
-   the cornering slip ``-D v_x |v_x| omega`` plus a zero-mean Ornstein-Uhlenbeck process
-   ``v_y'``. Each scan of radar i, mounted at ``(x_i, y_i)`` with yaw ``psi_i``, measures
-   ``v_s = R(psi_i)^T (v_x - omega y_i, v_y + omega x_i)``; a scan whose innovation fails the
-   chi-square gate is rejected (a scan dominated by moving targets, a failed RANSAC). Only the
-   past enters: every output is the filter's state after that scan.
-3. :func:`run_planar_odometry`: the twist, averaged over the two ends of each interval between
+1. :func:`~radar_odom.scan_velocity.scan_velocity`: each scan's sensor velocity from its
+   Doppler profile (RANSAC), with its covariance.
+2. :class:`~radar_odom.scan_registration.ScanRegistration`: each scan's static detections
+   registered against its radar's previous scan, a yaw rate that no mounting error biases.
+3. :class:`PlanarTwistFilter`: an extended Kalman filter (filterpy) on the vehicle's planar
+   twist at its reference point and the cornering compliance, ``(v_x, v_y', omega, D)``, the
+   radars' relative mounting yaws and, with registrations, the Doppler's slowly varying
+   yaw-rate error ``b``. Stated dynamics: the forward speed and the yaw rate are random walks;
+   the lateral speed is the cornering slip ``-D v_x |v_x| omega`` plus a zero-mean
+   Ornstein-Uhlenbeck process ``v_y'``; ``b`` an Ornstein-Uhlenbeck process. Each scan of
+   radar i, mounted at ``(x_i, y_i)`` with yaw ``psi_i``, measures
+   ``v_s = R(psi_i)^T (v_x - (omega + b) y_i, v_y + (omega + b) x_i)``, a registration measures
+   ``omega``; a scan or registration whose innovation fails the chi-square gate is rejected (a
+   scan dominated by moving targets, a failed RANSAC or ICP). Only the past enters: every
+   output is the filter's state after that scan.
+4. :func:`run_planar_odometry`: the twist, averaged over the two ends of each interval between
    scans, integrated as a constant-twist arc (SE(2)); the pose's covariance propagated to
-   first order with the filter's twist covariance and systematic speed and yaw-rate errors
-   that persist over a stretch of road (:class:`FilterConfig`).
+   first order with the filter's short-term twist covariance and systematic speed and
+   yaw-rate errors that persist over a stretch of road (:class:`FilterConfig`).
 
 What the Doppler cannot see: a yaw error common to all radars' mountings rotates every sensor
 velocity alike; with the lateral speed held near the slip model it becomes a yaw-rate bias
 ``delta v_x / x_i`` (about 0.005 rad/s per milliradian at 20 m/s with radars 3.7 m ahead of
-the rear axle). Only radars at different ``x_i`` (or an independent yaw rate) separate it, so
-it is not estimated. docs/real_recordings.md states the models and what they measure.
+the rear axle). Only radars at different ``x_i`` or an independent yaw rate separate it: the
+registrations are that yaw rate, and ``b`` is where the bias goes.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from radar_odom.datasets.base import Mounting, Scan
-from radar_odom.egomotion.robust import ransac_doppler_fit
-from radar_odom.errors import ConfigError, DataFormatError, EstimationError
+from radar_odom.errors import ConfigError, DataFormatError
 from radar_odom.fusion.base import VehicleModel
+from radar_odom.scan_registration import RegistrationConfig, ScanRegistration, YawRateMeasurement
+from radar_odom.scan_velocity import ScanVelocity, ScanVelocityConfig, _positive, scan_velocity
 
 __all__ = [
     "FilterConfig",
@@ -51,140 +54,6 @@ __all__ = [
     "integrate_planar",
     "scan_velocity",
 ]
-
-
-def _positive(owner: str, name: str, value: object) -> None:
-    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ConfigError(f"{owner}.{name} must be a positive finite number, got {value!r}")
-
-
-@dataclass(frozen=True)
-class ScanVelocityConfig:
-    """How one scan's planar sensor velocity is fitted (:func:`scan_velocity`).
-
-    Raises
-    ------
-    ConfigError
-        If a threshold or count is not positive, or ``confidence`` is not in (0, 1).
-    """
-
-    inlier_threshold_mps: float = 0.15
-    """Largest ``|v_r + u . v_s|`` of a static detection [m/s]: about twice the spread of the
-    static detections about the Doppler model on RadarScenes (median 0.05-0.08 m/s)."""
-    confidence: float = 0.999
-    """RANSAC stops once an all-static pair has been drawn with this probability."""
-    max_iterations: int = 60
-    """Pairs drawn at most (confidence 0.999 down to 34 % static detections, 0.98 at 25 %)."""
-    min_inliers: int = 6
-    """A scan with fewer static detections is invalid."""
-    model_error_mps: float = 0.03
-    """Per-axis error of a scan's velocity shared by its detections [m/s], added to the fit's
-    covariance (azimuth calibration, time stamp, the static world's own motion)."""
-    azimuth_offset_std_rad: float = 0.0
-    """Error of the scan's azimuths common to all its detections [rad] (mounting, calibration):
-    it turns the fitted velocity, and its effect on the fit is added to the covariance."""
-    azimuth_scale_std: float = 0.02
-    """Relative error of the azimuths' scale common to the scan [1] (an azimuth error growing
-    towards the edges of the field of view); its effect on the fit is added to the covariance.
-    It moves a velocity along the boresight or across it in the magnitude, but a velocity some
-    way off the boresight (RadarScenes' front radars, 25 deg) across its direction, which in
-    the vehicle frame is the lateral speed that carries the yaw rate. 0.02 (1 deg at the field
-    of view's edge, 50 deg): on RadarScenes sequence 105 it lowered the yaw rate's mean error
-    and the twist's NEES (``evaluation/recording_odometry_variants.py``, docs/real_recordings.md)."""
-    seed: int = 0
-    """Seed of the RANSAC pairs, mixed with the scan's radar and time stamp, so that a scan's fit
-    does not depend on which span of the recording is run."""
-
-    def __post_init__(self) -> None:
-        for name in ("inlier_threshold_mps", "model_error_mps"):
-            _positive("ScanVelocityConfig", name, getattr(self, name))
-        for name in ("azimuth_offset_std_rad", "azimuth_scale_std"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ConfigError(f"ScanVelocityConfig.{name} must be a finite number >= 0, got {value!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"ScanVelocityConfig.seed must be a non-negative integer, got {self.seed!r}")
-        if not (0 < self.confidence < 1):
-            raise ConfigError(f"ScanVelocityConfig.confidence must be in (0, 1), got {self.confidence!r}")
-        for name in ("max_iterations", "min_inliers"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"ScanVelocityConfig.{name} must be a positive integer, got {value!r}")
-
-
-@dataclass(frozen=True, eq=False)
-class ScanVelocity:
-    """One scan's planar velocity of its sensor over ground, in the sensor frame."""
-
-    time_s: float
-    sensor_id: int
-    velocity_mps: NDArray[np.float64]
-    """(2,) sensor velocity (x boresight, y left) [m/s]; zeros when invalid."""
-    covariance: NDArray[np.float64]
-    """(2, 2) [(m/s)^2]; 1e6 I when invalid."""
-    n_inliers: int
-    n_detections: int
-    valid: bool
-    reason: str = ""
-    """Why the scan is invalid ("" when valid)."""
-
-
-_INVALID_VARIANCE = 1e6
-
-
-def scan_velocity(scan: Scan, config: ScanVelocityConfig | None = None) -> ScanVelocity:
-    """The sensor's planar velocity from a scan's Doppler profile (Kellner's RANSAC fit).
-
-    Parameters
-    ----------
-    scan : Scan
-        Detections of one radar cycle (azimuth, radial velocity positive receding).
-    config : ScanVelocityConfig, optional
-
-    Returns
-    -------
-    ScanVelocity
-        Invalid (with the reason) when the scan has too few finite detections, every pair is
-        degenerate, or fewer than ``min_inliers`` detections agree.
-    """
-    cfg = config or ScanVelocityConfig()
-    if not isinstance(scan, Scan):
-        raise DataFormatError(f"scan_velocity: expected a Scan, got {type(scan).__name__}")
-    az, vr = scan.azimuth_rad, scan.radial_velocity_mps
-    ok = np.isfinite(az) & np.isfinite(vr)
-    if scan.elevation_rad is not None:
-        ok &= np.isfinite(scan.elevation_rad)
-    n = int(ok.size)
-
-    def invalid(reason: str, n_in: int = 0) -> ScanVelocity:
-        return ScanVelocity(scan.time_s, scan.sensor_id, np.zeros(2), _INVALID_VARIANCE * np.eye(2), n_in, n, False, reason)
-
-    if np.count_nonzero(ok) < cfg.min_inliers:
-        return invalid(f"{np.count_nonzero(ok)} finite detections, fewer than {cfg.min_inliers}")
-    a = np.column_stack([np.cos(az[ok]), np.sin(az[ok])])
-    if scan.elevation_rad is not None:  # the planar velocity of a level radar: ground projection
-        a = a * np.cos(scan.elevation_rad[ok])[:, None]
-    rng = np.random.default_rng([cfg.seed, scan.sensor_id, int(round(scan.time_s * 1e6)) & 0xFFFFFFFFFFFF])
-    try:
-        fit, _ = ransac_doppler_fit(a, vr[ok], cfg.inlier_threshold_mps, rng, cfg.confidence, cfg.max_iterations)
-    except EstimationError as exc:
-        return invalid(str(exc))
-    n_in = int(np.count_nonzero(fit.inliers))
-    if n_in < cfg.min_inliers:
-        return invalid(f"{n_in} static detections agree, fewer than {cfg.min_inliers}", n_in)
-    cov = fit.covariance + cfg.model_error_mps**2 * np.eye(2)
-    if cfg.azimuth_offset_std_rad or cfg.azimuth_scale_std:
-        inl = fit.inliers
-        az_in = az[ok][inl]
-        a_in = a[inl]
-        # d v_r / d az of each static detection at the fitted velocity (v_r = -a . v, a carrying
-        # the elevation's cos(el) for a radar that measures elevation)
-        slope = (a_in[:, 1] * fit.x[0] - a_in[:, 0] * fit.x[1])
-        solve = np.linalg.solve(a_in.T @ a_in, a_in.T)
-        s_off, s_scale = solve @ slope, solve @ (slope * az_in)
-        cov = cov + cfg.azimuth_offset_std_rad**2 * np.outer(s_off, s_off)
-        cov = cov + cfg.azimuth_scale_std**2 * np.outer(s_scale, s_scale)
-    return ScanVelocity(scan.time_s, scan.sensor_id, np.asarray(fit.x, dtype=np.float64), cov, n_in, n, True)
 
 
 @dataclass(frozen=True)
@@ -229,7 +98,8 @@ class FilterConfig:
     On RadarScenes sequence 105 the estimates follow what the reference implies to within
     0.35 mrad, and the drift is lower with them (docs/real_recordings.md)."""
     gate_probability: float = 0.999
-    """A scan whose innovation's chi-square(2) exceeds this quantile is rejected."""
+    """A scan whose innovation's chi-square(2) exceeds this quantile is rejected, and so is a
+    registration whose chi-square(1) does."""
     reset_after_s: float = 1.0
     """Without an accepted scan for this long the twist's covariance is reset to the initial
     one (the next scan re-initialises it) [s]."""
@@ -240,7 +110,14 @@ class FilterConfig:
     radars' azimuth errors over a stretch of road, an unmodelled slip): forward speed error,
     stationary standard deviation [m/s], an Ornstein-Uhlenbeck process."""
     systematic_yaw_rate_std_radps: float = 0.012
-    """The same for the yaw rate [rad/s]."""
+    """The Doppler's yaw-rate error that persists over a stretch of road [rad/s] (a yaw error
+    common to the mountings, seen as a lateral speed; the radars' azimuth errors, seen in the
+    left-right difference of forward speeds). A state of the filter, ``b``, an
+    Ornstein-Uhlenbeck process: the radars' velocities are those of a vehicle turning at
+    ``omega + b``, a registration (:mod:`radar_odom.scan_registration`) sees ``omega``. Without
+    registrations ``b`` is not observable and stays at its prior, which the yaw rate's
+    covariance then carries; the pose's covariance carries its current uncertainty as a
+    systematic error."""
     systematic_correlation_s: float = 10.0
     """Correlation time of both [s]."""
     twist_error_correlation_s: float = 0.3
@@ -284,6 +161,16 @@ class TwistUpdate:
     """Normalised innovation squared of the scan (NaN for an invalid scan)."""
     compliance: tuple[float, float] = (0.0, 0.0)
     """The cornering compliance ``D`` and its standard deviation [rad per m/s^2]."""
+    short_term_covariance: NDArray[np.float64] | None = None
+    """(3, 3) covariance of the twist's error that does not persist beyond a few scans: the
+    yaw rate's as the Doppler sees it, without the slowly varying error ``b``
+    (:attr:`FilterConfig.systematic_yaw_rate_std_radps`); None: :attr:`covariance`."""
+    yaw_rate_bias_std: float = 0.0
+    """The standard deviation of ``b`` after the scan [rad/s]."""
+    registration: YawRateMeasurement | None = None
+    """The yaw rate from registering the scan against its radar's previous one, if any."""
+    registration_accepted: bool = False
+    """Whether that registration updated the twist (within the gate)."""
 
 
 def _rotation_t(yaw: float) -> NDArray[np.float64]:
@@ -308,9 +195,14 @@ class PlanarTwistFilter:
     mountings : mapping
         Sensor id to :class:`~radar_odom.datasets.base.Mounting`.
     config : FilterConfig, optional
+    registrations : bool
+        Whether yaw rates from registration will come (:meth:`update_yaw_rate`); they add the
+        Doppler's slowly varying yaw-rate error ``b`` to the state.
     """
 
-    def __init__(self, mountings: Mapping[int, Mounting], config: FilterConfig | None = None) -> None:
+    def __init__(
+        self, mountings: Mapping[int, Mounting], config: FilterConfig | None = None, registrations: bool = False
+    ) -> None:
         from filterpy.kalman import ExtendedKalmanFilter
         from scipy.stats import chi2
 
@@ -320,7 +212,12 @@ class PlanarTwistFilter:
         self.mountings = dict(mountings)
         self._slot = {sid: 4 + j for j, sid in enumerate(sorted(self.mountings))}  # mounting-yaw states
         self._gate = float(chi2.ppf(self.config.gate_probability, 2))
-        n = 4 + len(self._slot)
+        self._gate_1 = float(chi2.ppf(self.config.gate_probability, 1))
+        # The Doppler's slowly varying yaw-rate error b (systematic_yaw_rate_std_radps): a state
+        # only when registrations measure the yaw rate apart from it.
+        self.registrations = bool(registrations)
+        self._bias: int | None = 4 + len(self._slot) if self.registrations else None
+        n = 4 + len(self._slot) + self.registrations
         self._ekf = ExtendedKalmanFilter(dim_x=n, dim_z=2)
         self._ekf.x = np.zeros((n, 1))
         self._ekf.x[3, 0] = self.config.vehicle.slip_compliance_rad_per_mps2
@@ -329,7 +226,9 @@ class PlanarTwistFilter:
         m = len(self._slot)
         # Only the radars' yaws relative to each other: their mean error, which the Doppler
         # cannot tell from a lateral speed, is held at 0 (a prior without that direction).
-        self._ekf.P[4:, 4:] = self.config.mounting_yaw_std_rad**2 * (np.eye(m) - np.full((m, m), 1.0 / m))
+        self._ekf.P[4 : 4 + m, 4 : 4 + m] = self.config.mounting_yaw_std_rad**2 * (np.eye(m) - np.full((m, m), 1.0 / m))
+        if self._bias is not None:
+            self._ekf.P[self._bias, self._bias] = self.config.systematic_yaw_rate_std_radps**2
         self._time: float | None = None
         self._last_accepted: float | None = None
 
@@ -359,6 +258,10 @@ class PlanarTwistFilter:
         q[0, 0] = cfg.speed_noise * dt
         q[1, 1] = self._lateral_variance() * (1 - decay**2)
         q[2, 2] = cfg.yaw_rate_noise * dt
+        if self._bias is not None:
+            bias_decay = math.exp(-dt / cfg.systematic_correlation_s)
+            f[self._bias, self._bias] = bias_decay
+            q[self._bias, self._bias] = cfg.systematic_yaw_rate_std_radps**2 * (1 - bias_decay**2)
         self._ekf.F, self._ekf.Q = f, q
         self._ekf.predict()
         self._time = t
@@ -375,23 +278,27 @@ class PlanarTwistFilter:
     def _h(self, x: NDArray[np.float64], sid: int) -> NDArray[np.float64]:
         """The radar's velocity in its frame predicted from the state (2, 1)."""
         vx, vy, w, d = (float(v) for v in x[:4, 0])
+        seen = w if self._bias is None else w + float(x[self._bias, 0])  # the yaw rate the Doppler sees
         m = self.mountings[sid]
-        car = np.array([vx - w * m.y_m, vy - d * vx * abs(vx) * w + w * m.x_m])
+        car = np.array([vx - seen * m.y_m, vy - d * vx * abs(vx) * w + seen * m.x_m])
         return (_rotation_t(m.yaw_rad + float(x[self._slot[sid], 0])) @ car).reshape(2, 1)
 
     def _jacobian(self, x: NDArray[np.float64], sid: int) -> NDArray[np.float64]:
         """(2, n) d h / d state."""
         vx, vy, w, d = (float(v) for v in x[:4, 0])
+        seen = w if self._bias is None else w + float(x[self._bias, 0])
         m = self.mountings[sid]
         yaw = m.yaw_rad + float(x[self._slot[sid], 0])
         car_jac = np.array([
             [1.0, 0.0, -m.y_m, 0.0],
             [-2.0 * d * abs(vx) * w, 1.0, m.x_m - d * vx * abs(vx), -vx * abs(vx) * w],
         ])
-        car = np.array([vx - w * m.y_m, vy - d * vx * abs(vx) * w + w * m.x_m])
+        car = np.array([vx - seen * m.y_m, vy - d * vx * abs(vx) * w + seen * m.x_m])
         c, s = math.cos(yaw), math.sin(yaw)
         out = np.zeros((2, x.shape[0]))
         out[:, :4] = _rotation_t(yaw) @ car_jac
+        if self._bias is not None:
+            out[:, self._bias] = _rotation_t(yaw) @ np.array([-m.y_m, m.x_m])
         out[:, self._slot[sid]] = np.array([[-s, c], [-c, -s]]) @ car  # d R(yaw)^T / d yaw
         return out
 
@@ -402,6 +309,49 @@ class PlanarTwistFilter:
             sid: (float(self._ekf.x[k, 0]), math.sqrt(max(float(self._ekf.P[k, k]), 0.0)))
             for sid, k in self._slot.items()
         }
+
+    @property
+    def doppler_yaw_rate_bias(self) -> tuple[float, float]:
+        """The Doppler's current yaw-rate error ``b`` and its standard deviation [rad/s]; without
+        registrations ``(0, systematic_yaw_rate_std_radps)``, its prior."""
+        if self._bias is None:
+            return 0.0, float(self.config.systematic_yaw_rate_std_radps)
+        return float(self._ekf.x[self._bias, 0]), math.sqrt(max(float(self._ekf.P[self._bias, self._bias]), 0.0))
+
+    def update_yaw_rate(self, measured: YawRateMeasurement) -> tuple[bool, float]:
+        """Update with a registration's mean yaw rate since the radar's previous scan.
+
+        The measurement is the yaw rate ``omega`` itself, free of the Doppler's error ``b``,
+        the filter's current yaw rate standing for the interval's mean (its change over a
+        75-ms interval is below the registration's error). Returns whether it was accepted and its normalised innovation
+        squared; a measurement beyond the chi-square(1) gate is rejected, and so is any before
+        the twist has been initialised by a scan.
+        """
+        sid = measured.sensor_id
+        if sid not in self.mountings:
+            raise DataFormatError(
+                f"PlanarTwistFilter: no mounting for sensor {sid}; known: {sorted(self.mountings)}"
+            )
+        if not self.registrations:
+            raise ConfigError("PlanarTwistFilter.update_yaw_rate: the filter was made without registrations=True")
+        if self._last_accepted is None or not math.isfinite(measured.yaw_rate_radps) or not measured.std_radps > 0:
+            return False, math.nan
+        self._predict(float(measured.time_s))
+        n = self._ekf.x.shape[0]
+        h = np.zeros((1, n))
+        h[0, 2] = 1.0
+        x, p = self._ekf.x, self._ekf.P
+        innovation = measured.yaw_rate_radps - float((h @ x)[0, 0])
+        s = float((h @ p @ h.T)[0, 0]) + measured.std_radps**2
+        nis = innovation**2 / s
+        if nis > self._gate_1:
+            return False, nis
+        gain = p @ h.T / s
+        self._ekf.x = x + gain * innovation
+        joseph = np.eye(n) - gain @ h
+        self._ekf.P = joseph @ p @ joseph.T + measured.std_radps**2 * (gain @ gain.T)
+        self._ekf.P = (self._ekf.P + self._ekf.P.T) / 2
+        return True, nis
 
     def update(self, measured: ScanVelocity) -> TwistUpdate:
         """Predict to the scan's time and update with its velocity (if valid and within the gate)."""
@@ -427,21 +377,37 @@ class PlanarTwistFilter:
                 self._ekf.P = (self._ekf.P + self._ekf.P.T) / 2
                 accepted = True
                 self._last_accepted = float(measured.time_s)
-        twist, cov = self._twist()
+        twist, cov, short = self._twist()
         d, d_var = float(self._ekf.x[3, 0]), float(self._ekf.P[3, 3])
-        return TwistUpdate(float(measured.time_s), twist, cov, measured, accepted, nis, (d, math.sqrt(max(d_var, 0.0))))
+        return TwistUpdate(
+            float(measured.time_s), twist, cov, measured, accepted, nis, (d, math.sqrt(max(d_var, 0.0))),
+            short_term_covariance=short, yaw_rate_bias_std=self.doppler_yaw_rate_bias[1],
+        )
 
-    def _twist(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The twist ``(v_x, v_y, omega)`` (the slip put back) and its covariance."""
+    def _twist(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The twist ``(v_x, v_y, omega)`` (the slip put back), its covariance, and the covariance
+        of its short-term error (the yaw rate's as the Doppler sees it, ``omega + b``: without
+        the slowly varying ``b``)."""
         vx, vy, w, d = (float(v) for v in self._ekf.x[:4, 0])
-        jac = np.array([
-            [1.0, 0.0, 0.0, 0.0],
-            [-2.0 * d * abs(vx) * w, 1.0, -d * vx * abs(vx), -vx * abs(vx) * w],
-            [0.0, 0.0, 1.0, 0.0],
-        ])
+        n = self._ekf.x.shape[0]
+        jac = np.zeros((3, n))
+        jac[0, 0] = 1.0
+        jac[1, :4] = [-2.0 * d * abs(vx) * w, 1.0, -d * vx * abs(vx), -vx * abs(vx) * w]
+        jac[2, 2] = 1.0
         twist = np.array([vx, vy - d * vx * abs(vx) * w, w])
-        cov = jac @ self._ekf.P[:4, :4] @ jac.T
-        return twist, (cov + cov.T) / 2
+        cov = jac @ self._ekf.P @ jac.T
+        if self._bias is not None:
+            jac[2, self._bias] = 1.0
+        short = jac @ self._ekf.P @ jac.T
+        return twist, (cov + cov.T) / 2, (short + short.T) / 2
+
+    def state_update(self, previous: TwistUpdate, registration: YawRateMeasurement, accepted: bool) -> TwistUpdate:
+        """``previous`` (the scan's update) with the filter's twist after a registration."""
+        twist, cov, short = self._twist()
+        return replace(
+            previous, twist=twist, covariance=cov, short_term_covariance=short,
+            yaw_rate_bias_std=self.doppler_yaw_rate_bias[1], registration=registration, registration_accepted=accepted,
+        )
 
 
 def integrate_planar(pose: NDArray[np.float64], twist: NDArray[np.float64], dt: float) -> NDArray[np.float64]:
@@ -477,6 +443,10 @@ class OdometryRecord:
     systematic twist errors of :class:`FilterConfig` carried from step to step."""
 
 
+def _short_term(update: TwistUpdate) -> NDArray[np.float64]:
+    return update.covariance if update.short_term_covariance is None else update.short_term_covariance
+
+
 def run_planar_odometry(
     scans: Iterable[Scan],
     mountings: Mapping[int, Mounting],
@@ -484,13 +454,29 @@ def run_planar_odometry(
     filter_config: FilterConfig | None = None,
     initial_pose: NDArray[np.float64] | None = None,
     twist_filter: PlanarTwistFilter | None = None,
+    registration: RegistrationConfig | None = RegistrationConfig(),
 ) -> Iterator[OdometryRecord]:
     """Online odometry over a stream of scans: one record per scan, each from the past only.
 
     ``twist_filter``: a filter to use (its state, e.g. the mounting yaws it learns, can be read
-    afterwards); default a new one from ``mountings`` and ``filter_config``."""
-    filt = twist_filter if twist_filter is not None else PlanarTwistFilter(mountings, filter_config)
+    afterwards); default a new one from ``mountings`` and ``filter_config``.
+    ``registration``: how each scan's static points are registered against its radar's
+    previous scan for a yaw-rate measurement (:mod:`radar_odom.scan_registration`); None: the
+    Doppler alone."""
+    filt = twist_filter if twist_filter is not None else PlanarTwistFilter(
+        mountings, filter_config, registrations=registration is not None
+    )
+    if filt.registrations != (registration is not None):
+        raise ConfigError(
+            f"run_planar_odometry: registration is {'None' if registration is None else 'on'} but the twist filter "
+            f"was made with registrations={filt.registrations}; make it with "
+            f"PlanarTwistFilter(..., registrations={registration is not None}), or pass "
+            f"registration={'RegistrationConfig()' if registration is None else 'None'}"
+        )
     cfg = filt.config
+    register = None
+    if registration is not None:
+        register = ScanRegistration(registration, (scan_config or ScanVelocityConfig()).azimuth_scale_std)
     pose = np.zeros(3) if initial_pose is None else np.asarray(initial_pose, dtype=np.float64).copy()
     # Error state (x, y, yaw, systematic speed error, systematic yaw-rate error).
     cov = np.zeros((5, 5))
@@ -499,7 +485,16 @@ def run_planar_odometry(
     lever = max(float(np.mean([abs(m.x_m) for m in filt.mountings.values()])), 0.5)
     prev: TwistUpdate | None = None
     for scan in scans:
-        upd = filt.update(scan_velocity(scan, scan_config))
+        measured = scan_velocity(scan, scan_config)
+        upd = filt.update(measured)
+        if register is not None:
+            # Only a scan the filter accepted gives static points; its own velocity and the
+            # filter's yaw rate predict the motion since the radar's previous scan.
+            static = measured.static if upd.accepted else None
+            yaw = register.measure(scan, static, measured.velocity_mps, float(upd.twist[2]))
+            if yaw is not None:
+                used, _ = filt.update_yaw_rate(yaw)
+                upd = filt.state_update(upd, yaw, used)
         if prev is not None:
             dt = upd.time_s - prev.time_s
             twist = 0.5 * (prev.twist + upd.twist)
@@ -513,9 +508,12 @@ def run_planar_odometry(
             # The twist error is correlated over twist_error_correlation_s: over a step dt the
             # pose gains 2 tau / dt times what independent errors per step would give.
             spread = max(2.0 * cfg.twist_error_correlation_s / dt, 1.0) if dt > 0 else 0.0
-            q[:3, :3] = spread * jt @ (0.5 * (prev.covariance + upd.covariance)) @ jt.T
+            short = 0.5 * (_short_term(prev) + _short_term(upd))
+            q[:3, :3] = spread * jt @ short @ jt.T
             slip = cfg.vehicle.slip_compliance_std_rad_per_mps2 * twist[0] ** 2 * abs(twist[2]) / lever
-            target = sys_var + np.array([0.0, slip**2])
+            # The Doppler's slowly varying yaw-rate error at its current uncertainty (its prior
+            # without registrations).
+            target = np.array([sys_var[0], upd.yaw_rate_bias_std**2 + slip**2])
             q[3:, 3:] = np.diag(target * (1 - decay**2))
             cov = f @ cov @ f.T + q
             cov = (cov + cov.T) / 2

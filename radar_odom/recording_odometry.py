@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 from radar_odom.datasets.base import Dataset, GroundTruth
 from radar_odom.errors import ConfigError, DataFormatError
 from radar_odom.planar_odometry import FilterConfig, PlanarTwistFilter, ScanVelocityConfig, run_planar_odometry
+from radar_odom.scan_registration import RegistrationConfig
 
 __all__ = ["OdometryJob", "estimate_time_offset", "planar_metrics", "run_odometry"]
 
@@ -59,6 +60,8 @@ class OdometryJob:
     """Length of the span [s] (default to the end)."""
     scan: ScanVelocityConfig = field(default_factory=ScanVelocityConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    registration: RegistrationConfig | None = field(default_factory=RegistrationConfig)
+    """How consecutive scans of a radar are registered for a yaw rate; None: the Doppler alone."""
 
     def __post_init__(self) -> None:
         if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -119,6 +122,17 @@ def _anchored(rel: NDArray[np.float64], times_s: NDArray[np.float64], truth: Gro
     return _compose(anchor, local), float(anchor[2] - rel[k0, 2])
 
 
+_YAW_WINDOWS_S = (1.0, 10.0)
+
+
+def _window_rmse(t: NDArray[np.float64], err: NDArray[np.float64], window_s: float) -> float:
+    """RMS over consecutive windows of ``window_s`` of the error's mean in each (NaN if fewer than 2)."""
+    index = np.floor((t - t[0]) / window_s).astype(np.int64)
+    counts = np.bincount(index)
+    means = np.bincount(index, weights=err)[counts > 0] / counts[counts > 0]
+    return float(np.sqrt(np.mean(means**2))) if means.size >= 2 else math.nan
+
+
 def planar_metrics(
     times_s: NDArray[np.float64],
     poses: NDArray[np.float64],
@@ -134,7 +148,9 @@ def planar_metrics(
     floats (NaN where undefined): forward-speed and yaw-rate RMSE, the yaw rate's mean error,
     the twist's NEES (v_x, omega), with ``pose_covariances`` (n, 3, 3) the planar pose's NEES
     (x, y, yaw), APE (unaligned and SE(3)-aligned, by evo), RPE over 100 m
-    and over 1 s, and the KITTI-style drift over 100-800 m (by evo).
+    and over 1 s, and the KITTI-style drift over 100-800 m (by evo). The yaw rate's error is
+    also given averaged over consecutive windows of 1 and 10 s (``yaw_rate_window_rmse_radps``):
+    the part of it that turns the heading, apart from the scan-to-scan jitter.
     """
     from radar_odom.fusion.trajectory import Trajectory
     from radar_odom.metrics import KITTI_SEGMENTS_M, drift_percent, evo_ape, evo_rpe, evo_rpe_by_distance
@@ -177,6 +193,7 @@ def planar_metrics(
         "forward_speed_rmse_mps": float(np.sqrt(np.mean(e_speed**2))),
         "yaw_rate_rmse_radps": float(np.sqrt(np.mean(e_yaw**2))),
         "yaw_rate_mean_error_radps": float(np.mean(e_yaw)),
+        "yaw_rate_window_rmse_radps": {f"{w:g}": _window_rmse(t, e_yaw, w) for w in _YAW_WINDOWS_S},
         "lateral_speed_mean_mps": float(np.mean(tw[:, 1])),
         "twist_nees_mean": float(np.mean(nees)),
         "twist_nees_dof": 2,
@@ -202,6 +219,7 @@ def _settings(dataset: Dataset, job: OdometryJob) -> dict[str, Any]:
         "duration_s": job.duration_s,
         "scan": asdict(job.scan),
         "filter": asdict(job.filter),
+        "registration": None if job.registration is None else asdict(job.registration),
     }
 
 
@@ -281,16 +299,18 @@ def run_odometry(
     truth = reference if reference is not None else dataset.ground_truth()
     times, poses, twists, covs, pose_covs = [], [], [], [], []
     compliance = (job.filter.vehicle.slip_compliance_rad_per_mps2, job.filter.compliance_std_rad_per_mps2)
-    n_valid = n_accepted = 0
+    n_valid = n_accepted = n_registered = 0
     with _staged_folder(out_path, overwrite) as stage:
         scans = dataset.scans(start, stop)
         if progress:
             from tqdm.auto import tqdm
 
             scans = tqdm(scans, desc="scans", unit="scan")
-        twist_filter = PlanarTwistFilter(dataset.mountings, job.filter)
+        twist_filter = PlanarTwistFilter(dataset.mountings, job.filter, registrations=job.registration is not None)
         with open(stage / "estimates.jsonl", "w", encoding="utf-8") as lines:
-            for rec in run_planar_odometry(scans, dataset.mountings, job.scan, twist_filter=twist_filter):
+            for rec in run_planar_odometry(
+                scans, dataset.mountings, job.scan, twist_filter=twist_filter, registration=job.registration
+            ):
                 u = rec.update
                 times.append(u.time_s)
                 poses.append(rec.pose)
@@ -300,6 +320,8 @@ def run_odometry(
                 compliance = u.compliance
                 n_valid += u.scan.valid
                 n_accepted += u.accepted
+                n_registered += u.registration_accepted
+                reg = u.registration
                 lines.write(json.dumps({
                     "time_s": u.time_s,
                     "sensor_id": u.scan.sensor_id,
@@ -314,6 +336,11 @@ def run_odometry(
                     "twist": u.twist.tolist(),
                     "twist_covariance": u.covariance.tolist(),
                     "cornering_compliance": list(u.compliance),
+                    "registration": None if reg is None else {
+                        "yaw_rate_radps": reg.yaw_rate_radps, "std_radps": reg.std_radps,
+                        "interval_s": reg.interval_s, "pairs": reg.n_pairs,
+                        "azimuth_sweep_rad": reg.azimuth_sweep_rad, "accepted": u.registration_accepted,
+                    },
                 }) + "\n")
         if not times:
             raise ConfigError(
@@ -328,14 +355,18 @@ def run_odometry(
             "scans": int(t.size),
             "scans_valid": int(n_valid),
             "scans_accepted": int(n_accepted),
+            "registrations_accepted": int(n_registered),
             "span_s": float(t[-1] - t[0]),
             "cornering_compliance": {"estimate": compliance[0], "std": compliance[1]},
             "calibration": {
                 "mounting_yaw_error_rad": {
                     str(sid): {"estimate": e, "std": sd} for sid, (e, sd) in twist_filter.mounting_yaw_errors.items()
                 },
-                "note": "each radar's yaw error relative to the radars' mean (the mean is not observable); "
-                "add it to the mounting's yaw",
+                "doppler_yaw_rate_error_radps": dict(zip(("estimate", "std"), twist_filter.doppler_yaw_rate_bias))
+                if job.registration is not None else None,
+                "note": "mounting_yaw_error_rad: each radar's yaw error relative to the radars' mean (the mean "
+                "is not observable), add it to the mounting's yaw; doppler_yaw_rate_error_radps: the Doppler's "
+                "slowly varying yaw-rate error at the last scan, from the registrations",
             },
             "evaluation_time_offset_s": offset if truth is not None else None,
             "reference": None if truth is None else truth.source,

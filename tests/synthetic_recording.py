@@ -51,6 +51,41 @@ def truth_poses(t: np.ndarray, dt: float = 1e-3) -> np.ndarray:
     return np.column_stack([np.interp(t, grid, x), np.interp(t, grid, y), np.interp(t, grid, yaw)])
 
 
+def _world(rng: np.random.Generator, duration_s: float, n: int) -> np.ndarray:
+    """(n, 2) static scatterers 4-40 m either side of the drive's path."""
+    along = rng.uniform(-5.0, duration_s + 5.0, n)
+    path = truth_poses(np.clip(along, 0.0, duration_s))
+    side = rng.choice([-1.0, 1.0], n) * rng.uniform(4.0, 40.0, n)
+    ahead = np.where(along < 0, along * 15.0, np.where(along > duration_s, (along - duration_s) * 15.0, 0.0))
+    c, s = np.cos(path[:, 2]), np.sin(path[:, 2])
+    return np.column_stack([path[:, 0] + c * ahead - s * side, path[:, 1] + s * ahead + c * side])
+
+
+def _world_scan(rng, world, t, sid, m, actual_yaw, noise_mps, points_per_scan, moving_share,
+                azimuth_noise_rad, range_noise_m, detection_probability):
+    """One radar's detections of the static world at time t, plus moving points."""
+    x, y, yaw = truth_poses(np.array([t]))[0]
+    c, s = np.cos(yaw), np.sin(yaw)
+    pos = np.array([x + c * m.x_m - s * m.y_m, y + s * m.x_m + c * m.y_m])
+    heading = yaw + actual_yaw
+    rel = world - pos
+    ch, sh = np.cos(heading), np.sin(heading)
+    px, py = ch * rel[:, 0] + sh * rel[:, 1], -sh * rel[:, 0] + ch * rel[:, 1]
+    rng_m, az = np.hypot(px, py), np.arctan2(py, px)
+    seen = (rng_m > 3.0) & (rng_m < 60.0) & (np.abs(az) < 1.0) & (rng.random(az.size) < detection_probability)
+    rng_m, az = rng_m[seen], az[seen]
+    vr = static_radial_velocity(az, m.x_m, m.y_m, actual_yaw, speed(t), yaw_rate(t), lateral_speed(t))
+    vr = vr + rng.normal(0.0, noise_mps, az.size)
+    rng_m = rng_m + rng.normal(0.0, range_noise_m, az.size)
+    az = az + rng.normal(0.0, azimuth_noise_rad, az.size)
+    n_moving = int(round(points_per_scan * moving_share))
+    az = np.concatenate([az, rng.uniform(-1.0, 1.0, n_moving)])
+    rng_m = np.concatenate([rng_m, rng.uniform(3.0, 60.0, n_moving)])
+    vr = np.concatenate([vr, rng.uniform(-15.0, 15.0, n_moving)])
+    moving = np.arange(az.size) >= az.size - n_moving
+    return (t, sid, rng_m, az, vr, moving)
+
+
 def write_recording(
     root: Path,
     duration_s: float = 20.0,
@@ -61,8 +96,18 @@ def write_recording(
     points_per_scan: int = 80,
     initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
     mounting_yaw_errors_rad: dict[int, float] | None = None,
+    world_points: int = 0,
+    azimuth_noise_rad: float = 0.003,
+    range_noise_m: float = 0.05,
+    detection_probability: float = 0.7,
 ) -> Path:
-    """Write ``root/sequence_1`` (and ``root/sensors.json``); returns the sequence folder."""
+    """Write ``root/sequence_1`` (and ``root/sensors.json``); returns the sequence folder.
+
+    ``world_points`` > 0: the static detections are fixed scatterers of a world along the drive
+    (that many, 4-40 m either side of the path), each seen within 3-60 m and +-1 rad of a
+    radar's boresight with ``detection_probability`` per scan and the given range and azimuth
+    noise, so that consecutive scans can be registered; ``points_per_scan`` times the moving
+    share of moving points are added. 0: every scan draws its static points afresh."""
     rng = np.random.default_rng(seed)
     seq = root / "sequence_1"
     seq.mkdir(parents=True)
@@ -75,8 +120,14 @@ def write_recording(
         frames += [(float(ti), sid) for ti in t]
     frames.sort()
     rows = []
+    world = _world(rng, duration_s, world_points) if world_points else None
     for t, sid in frames:
         m = DEFAULT_MOUNTINGS[sid]
+        if world is not None:
+            actual_yaw = m.yaw_rad + (mounting_yaw_errors_rad or {}).get(sid, 0.0)
+            rows.append(_world_scan(rng, world, t, sid, m, actual_yaw, noise_mps, points_per_scan, moving_share,
+                                    azimuth_noise_rad, range_noise_m, detection_probability))
+            continue
         az = rng.uniform(-1.0, 1.0, points_per_scan)
         actual_yaw = m.yaw_rad + (mounting_yaw_errors_rad or {}).get(sid, 0.0)  # sensors.json keeps the nominal
         vr = static_radial_velocity(az, m.x_m, m.y_m, actual_yaw, speed(t), yaw_rate(t), lateral_speed(t))

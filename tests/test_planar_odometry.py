@@ -103,14 +103,19 @@ def test_measurement_matrix_is_the_static_doppler_model():
         np.testing.assert_allclose(-(np.cos(az) * vs[0] + np.sin(az) * vs[1]), expected, atol=1e-12)
 
 
-def test_filter_jacobian_matches_numeric():
-    filt = PlanarTwistFilter(MOUNTINGS)
+@pytest.mark.parametrize("registrations", [False, True])
+def test_filter_jacobian_matches_numeric(registrations):
+    filt = PlanarTwistFilter(MOUNTINGS, registrations=registrations)
     x = np.array([[16.0], [0.04], [0.11], [0.004], [0.002], [-0.001], [0.003], [0.0005]])  # + 4 mounting yaws
+    if registrations:
+        x = np.vstack([x, [[0.007]]])  # the Doppler's yaw-rate error
+    n = x.shape[0]
+    assert filt._ekf.x.shape[0] == n
     for sid in MOUNTINGS:
         analytic = filt._jacobian(x, sid)
-        numeric = np.zeros((2, 8))
-        for i in range(8):
-            d = np.zeros((8, 1))
+        numeric = np.zeros((2, n))
+        for i in range(n):
+            d = np.zeros((n, 1))
             d[i] = 1e-6
             numeric[:, i] = ((filt._h(x + d, sid) - filt._h(x - d, sid)) / 2e-6)[:, 0]
         np.testing.assert_allclose(analytic, numeric, rtol=1e-6, atol=1e-8)
@@ -243,6 +248,12 @@ def test_odometry_cli(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "scans over" in text and "drift" in text and "trajectory.png" in text
     assert (tmp_path / "run" / "trajectory.png").is_file()
+    assert json.loads((tmp_path / "run" / "settings.json").read_text())["registration"]["max_azimuth_sweep_rad"] > 0
+    assert main(["odometry", str(seq), "--out", str(tmp_path / "alone"), "--quiet", "--no-registration", "--no-figures"]) == 0
+    assert "registrations" not in capsys.readouterr().out
+    alone = json.loads((tmp_path / "alone" / "results.json").read_text())
+    assert alone["registrations_accepted"] == 0 and alone["calibration"]["doppler_yaw_rate_error_radps"] is None
+    assert json.loads((tmp_path / "alone" / "settings.json").read_text())["registration"] is None
     assert main(["odometry", str(tmp_path / "nothing"), "--out", str(tmp_path / "run2"), "--quiet"]) == 2
     assert "no such file" in capsys.readouterr().err
 
@@ -398,7 +409,7 @@ def test_relative_mounting_yaws_are_learned_from_the_radars_agreement(tmp_path):
     seq = write_recording(tmp_path, duration_s=20.0, mounting_yaw_errors_rad=injected, noise_mps=0.03)
     ds = open_dataset(seq)
     filt = PlanarTwistFilter(ds.mountings)
-    for _ in run_planar_odometry(ds.scans(), ds.mountings, twist_filter=filt):
+    for _ in run_planar_odometry(ds.scans(), ds.mountings, twist_filter=filt, registration=None):
         pass
     mean = np.mean(list(injected.values()))
     for sid, (est, sd) in filt.mounting_yaw_errors.items():

@@ -1,0 +1,157 @@
+"""Yaw rate from registering consecutive scans: the ICP, its uncertainty, the filter's use of it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from synthetic_recording import write_recording
+
+from radar_odom.datasets import Scan, open_dataset
+from radar_odom.errors import ConfigError, DataFormatError
+from radar_odom.planar_odometry import PlanarTwistFilter, ScanVelocity, run_planar_odometry
+from radar_odom.recording_odometry import OdometryJob, run_odometry
+from radar_odom.scan_registration import (
+    RegistrationConfig,
+    ScanRegistration,
+    YawRateMeasurement,
+    register_planar,
+)
+from radar_odom.scenes.radarscenes import DEFAULT_MOUNTINGS
+
+MOUNTINGS = dict(DEFAULT_MOUNTINGS)
+
+
+def _rot(a):
+    return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+
+
+def _pair(rng, n=60, rotation=0.004, translation=(-1.1, 0.05), noise=0.05):
+    """A static world seen twice: points ``p`` and ``R p + t`` with independent noise."""
+    world = np.column_stack([rng.uniform(5, 50, n), rng.uniform(-30, 30, n)])
+    prev = world + rng.normal(0, noise, world.shape)
+    cur = world @ _rot(rotation).T + np.asarray(translation) + rng.normal(0, noise, world.shape)
+    return prev, cur
+
+
+def test_register_planar_recovers_a_known_motion_with_a_consistent_uncertainty():
+    """200 seeded pairs, 5 cm point noise, a guess 3 mrad and 5 cm off: the rotation is unbiased
+    and its error over the claimed standard deviation (pairs' spread only) has unit spread."""
+    cfg = RegistrationConfig(yaw_model_error_rad=0.0)
+    z, err = [], []
+    for seed in range(200):
+        rng = np.random.default_rng(seed)
+        prev, cur = _pair(rng)
+        reg = register_planar(prev, cur, 0.004 + 0.003, np.array([-1.05, 0.0]), cfg)
+        assert reg is not None and reg.n_pairs >= 57  # a pair may share its nearest neighbour
+        err.append(reg.rotation_rad - 0.004)
+        z.append((reg.rotation_rad - 0.004) / reg.rotation_std_rad)
+        np.testing.assert_allclose(reg.translation_m, [-1.1, 0.05], atol=0.05)
+    err, z = np.asarray(err), np.asarray(z)
+    assert abs(err.mean()) < 3 * err.std() / math.sqrt(err.size)
+    assert 0.8 < z.std() < 1.25
+
+
+def test_register_planar_ignores_unmatched_points_and_fails_when_too_few_match():
+    rng = np.random.default_rng(1)
+    prev, cur = _pair(rng, n=60)
+    clutter = np.column_stack([rng.uniform(5, 50, 30), rng.uniform(-30, 30, 30)])  # seen once only
+    reg = register_planar(np.vstack([prev, clutter]), cur, 0.004, np.array([-1.1, 0.05]))
+    assert reg is not None and abs(reg.rotation_rad - 0.004) < 5 * reg.rotation_std_rad
+    # A guess 10 m off: nothing within the gate.
+    assert register_planar(prev, cur, 0.004, np.array([10.0, 0.0])) is None
+    with pytest.raises(DataFormatError, match=r"\(n, 2\)"):
+        register_planar(prev[:, 0], cur, 0.0, np.zeros(2))
+
+
+def test_an_azimuth_offset_does_not_turn_a_registration_and_a_scale_error_turns_it_by_scale_times_sweep():
+    """The module's premise: a mounting (azimuth offset) error turns both scans alike; an
+    azimuth-scale error s turns the registration by s times its stated sensitivity."""
+    rng = np.random.default_rng(2)
+    prev, cur = _pair(rng, n=80, noise=0.0, translation=(-1.0, 0.6))
+
+    def seen(points, offset=0.0, scale=1.0):
+        r, az = np.hypot(*points.T), np.arctan2(points[:, 1], points[:, 0])
+        az = az * scale + offset
+        return np.column_stack([r * np.cos(az), r * np.sin(az)])
+
+    cfg = RegistrationConfig(yaw_model_error_rad=0.0)
+    true = register_planar(prev, cur, 0.004, np.array([-1.0, 0.6]), cfg)
+    offset = register_planar(seen(prev, 0.01), seen(cur, 0.01), 0.004, np.array([-1.0, 0.6]), cfg)
+    assert offset.rotation_rad == pytest.approx(true.rotation_rad, abs=1e-9)
+    scaled = register_planar(seen(prev, scale=1.03), seen(cur, scale=1.03), 0.004, np.array([-1.0, 0.6]), cfg)
+    assert abs(true.scale_sensitivity_rad) > 0.005 and abs(true.azimuth_sweep_rad) > 0.005
+    assert scaled.rotation_rad - true.rotation_rad == pytest.approx(0.03 * true.scale_sensitivity_rad, rel=0.1)
+
+
+def _scan(points, t, sid=2):
+    r, az = np.hypot(*points.T), np.arctan2(points[:, 1], points[:, 0])
+    return Scan(t, sid, r, az, np.zeros(len(r)))
+
+
+def test_scan_registration_keeps_one_scan_per_radar_and_gives_a_yaw_rate():
+    rng = np.random.default_rng(3)
+    prev, cur = _pair(rng, rotation=-0.1 * 0.075, translation=(-15 * 0.075, 0.0))
+    reg = ScanRegistration()
+    static = np.ones(len(prev), bool)
+    assert reg.measure(_scan(prev, 1.0), static, np.array([15.0, 0.0]), 0.1) is None  # first scan
+    m = reg.measure(_scan(cur, 1.075), static, np.array([15.0, 0.0]), 0.1)
+    assert isinstance(m, YawRateMeasurement)
+    assert m.yaw_rate_radps == pytest.approx(0.1, abs=3 * m.std_radps)
+    assert m.std_radps >= RegistrationConfig().yaw_model_error_rad / 0.075
+    assert m.interval_s == pytest.approx(0.075)
+    # Another radar does not register against radar 2's scan; a gap or a failed scan breaks the chain.
+    assert reg.measure(_scan(cur, 1.08, sid=3), static, np.array([15.0, 0.0]), 0.1) is None
+    assert reg.measure(_scan(cur, 1.5), static, np.array([15.0, 0.0]), 0.1) is None
+    assert reg.measure(_scan(cur, 1.55), None, np.array([15.0, 0.0]), 0.1) is None
+    assert reg.measure(_scan(cur, 1.6), static, np.array([15.0, 0.0]), 0.1) is None
+
+
+def test_a_registration_whose_points_swept_too_far_in_azimuth_gives_nothing():
+    rng = np.random.default_rng(4)
+    near = np.column_stack([rng.uniform(3, 8, 60), rng.uniform(-6, 6, 60)])  # close: a large sweep
+    moved = near + np.array([0.0, -1.5])  # a side-looking radar's view: the world passes across
+    reg = ScanRegistration(RegistrationConfig(max_azimuth_sweep_rad=0.05))
+    static = np.ones(60, bool)
+    reg.measure(_scan(near, 0.0), static, np.array([0.0, 20.0]), 0.0)
+    assert reg.measure(_scan(moved, 0.075), static, np.array([0.0, 20.0]), 0.0) is None
+    wide = ScanRegistration(RegistrationConfig(max_azimuth_sweep_rad=1.0))
+    wide.measure(_scan(near, 0.0), static, np.array([0.0, 20.0]), 0.0)
+    assert wide.measure(_scan(moved, 0.075), static, np.array([0.0, 20.0]), 0.0) is not None
+
+
+def test_the_filter_takes_registrations_only_when_made_for_them_and_gates_outliers():
+    m = YawRateMeasurement(1.0, 2, 0.05, 0.03, 0.075, 50, 0.01)
+    with pytest.raises(ConfigError, match="registrations=True"):
+        PlanarTwistFilter(MOUNTINGS).update_yaw_rate(m)
+    filt = PlanarTwistFilter(MOUNTINGS, registrations=True)
+    assert filt.update_yaw_rate(m) == (False, pytest.approx(math.nan, nan_ok=True))  # no twist yet
+    for k in range(30):
+        filt.update(ScanVelocity(0.02 * k, 2, np.array([9.06, -4.23]), np.eye(2) * 1e-3, 50, 60, True))
+    w0 = filt._twist()[0][2]
+    used, nis = filt.update_yaw_rate(YawRateMeasurement(0.6, 2, w0 + 1.0, 0.03, 0.075, 50, 0.01))
+    assert not used and nis > 10.83  # chi-square(1)'s 99.9 % point
+    used, _ = filt.update_yaw_rate(YawRateMeasurement(0.6, 2, w0 + 0.02, 0.03, 0.075, 50, 0.01))
+    assert used and filt._twist()[0][2] > w0
+    with pytest.raises(ConfigError, match="registrations"):
+        list(run_planar_odometry([], MOUNTINGS, twist_filter=PlanarTwistFilter(MOUNTINGS)))
+
+
+def test_registration_removes_the_yaw_rate_bias_of_a_common_mounting_error(tmp_path):
+    """All four radars mounted 3 mrad off their stated yaw, a 40-s drive through a static world:
+    the Doppler sees a yaw-rate bias of about v delta / x (15 m/s, 3.7 m: 0.012 rad/s) and
+    drifts; registering consecutive scans, which no mounting error turns, removes it
+    (measured: Doppler alone -0.015 rad/s and 17.5 %, registered -0.001 rad/s and 1.1 %)."""
+    seq = write_recording(tmp_path, duration_s=40.0, world_points=1500, noise_mps=0.03,
+                          mounting_yaw_errors_rad={sid: 0.003 for sid in MOUNTINGS})
+    ds = open_dataset(seq)
+    doppler = run_odometry(ds, tmp_path / "doppler", OdometryJob(registration=None), figures=False)
+    registered = run_odometry(ds, tmp_path / "registered", OdometryJob(), figures=False)
+    d, r = doppler["metrics"], registered["metrics"]
+    assert d["yaw_rate_mean_error_radps"] < -0.008 and d["drift_percent"] > 10.0
+    assert abs(r["yaw_rate_mean_error_radps"]) < 0.003 and r["drift_percent"] < 3.0
+    assert r["yaw_rate_rmse_radps"] < d["yaw_rate_rmse_radps"]
+    assert registered["registrations_accepted"] > 0.5 * registered["scans"] / 2  # the front radars' at least
+    # Uncertainty: never overconfident on a world cleaner than the stated model error.
+    assert r["twist_nees_mean"] < 4.0 and r["pose_nees_mean"] < 6.0
