@@ -3,7 +3,9 @@
     RADARSCENES_DIR=... python evaluation/recording_odometry_variants.py [--sequence DIR]
 
 Rows: the defaults; the Doppler alone (no scan-to-scan registration); registrations with a
-wider azimuth-sweep limit, and with twice their model error; without the relative mounting yaws; without the azimuth-scale term of the
+wider azimuth-sweep limit, with twice their model error, and solving the translation too; the
+yaw rate a random walk instead of the yaw acceleration an Ornstein-Uhlenbeck process, with and
+without registrations; without the relative mounting yaws; without the azimuth-scale term of the
 scans' covariance; without (and with another value of) the slip uncertainty in the lateral
 speed's process noise; without the slip's mean, and without both; with the cornering
 compliance learned by the filter; with the compliance given (0.0045 rad per m/s^2,
@@ -75,8 +77,14 @@ def main() -> None:
         ("Doppler alone, no registration (`--no-registration`)", replace(base, registration=None), None),
         ("registrations up to an azimuth sweep of 0.08 rad (`max_azimuth_sweep_rad=0.08`)",
          replace(base, registration=replace(base.registration, max_azimuth_sweep_rad=0.08)), None),
-        ("registrations' model error doubled (`yaw_model_error_rad=0.005`)",
-         replace(base, registration=replace(base.registration, yaw_model_error_rad=0.005)), None),
+        ("registrations' model error doubled (`yaw_model_error_rad=0.004`)",
+         replace(base, registration=replace(base.registration, yaw_model_error_rad=0.004)), None),
+        ("registrations solving the translation too (`translation_from_doppler=False`)",
+         replace(base, registration=replace(base.registration, translation_from_doppler=False)), None),
+        ("yaw rate a random walk, 0.02 (rad/s)^2/s (`yaw_acceleration_std_radps2=0`)",
+         replace(base, filter=replace(base.filter, yaw_acceleration_std_radps2=0.0)), None),
+        ("Doppler alone, yaw rate a random walk (the defaults before registration)",
+         replace(base, registration=None, filter=replace(base.filter, yaw_acceleration_std_radps2=0.0)), None),
         ("mounting yaws not estimated (`mounting_yaw_std_rad=0`)",
          replace(base, filter=replace(base.filter, mounting_yaw_std_rad=0.0)), None),
         ("no azimuth-scale term (`azimuth_scale_std=0`)", replace(base, scan=replace(base.scan, azimuth_scale_std=0.0)), None),

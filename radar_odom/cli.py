@@ -642,7 +642,11 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
         f"{res['peak_memory_mib']:.0f} MiB"
     )
     if not args.no_registration:
-        print(f"{res['registrations_accepted']} scan-to-scan registrations gave the yaw rate")
+        bias = res["calibration"]["doppler_yaw_rate_error_radps"]
+        print(
+            f"{res['registrations_accepted']} scan-to-scan registrations gave the yaw rate; the Doppler's "
+            f"yaw-rate error at the end {bias['estimate']:+.4f} +- {bias['std']:.4f} rad/s"
+        )
     yaws = res["calibration"]["mounting_yaw_error_rad"]
     if any(v["std"] > 0 for v in yaws.values()):
         print("mounting yaw relative to the radars' mean [mrad]: " + ", ".join(

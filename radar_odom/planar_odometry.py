@@ -10,8 +10,8 @@ The path by which a recording of detections (RadarScenes, and any loader of
 3. :class:`PlanarTwistFilter`: an extended Kalman filter (filterpy) on the vehicle's planar
    twist at its reference point and the cornering compliance, ``(v_x, v_y', omega, D)``, the
    radars' relative mounting yaws and, with registrations, the Doppler's slowly varying
-   yaw-rate error ``b``. Stated dynamics: the forward speed and the yaw rate are random walks;
-   the lateral speed is the cornering slip ``-D v_x |v_x| omega`` plus a zero-mean
+   yaw-rate error ``b``. Stated dynamics: the forward speed is a random walk, the yaw rate the
+   integral of an Ornstein-Uhlenbeck yaw acceleration (Singer's manoeuvre model); the lateral speed is the cornering slip ``-D v_x |v_x| omega`` plus a zero-mean
    Ornstein-Uhlenbeck process ``v_y'``; ``b`` an Ornstein-Uhlenbeck process. Each scan of
    radar i, mounted at ``(x_i, y_i)`` with yaw ``psi_i``, measures
    ``v_s = R(psi_i)^T (v_x - (omega + b) y_i, v_y + (omega + b) x_i)``, a registration measures
@@ -71,7 +71,19 @@ class FilterConfig:
     """Forward-speed random walk [(m/s)^2 per s]: an acceleration that changes by about
     1.4 m/s^2 within a second."""
     yaw_rate_noise: float = 0.02
-    """Yaw-rate random walk [(rad/s)^2 per s]: yaw accelerations of about 0.14 rad/s^2."""
+    """Yaw-rate random walk [(rad/s)^2 per s]: yaw accelerations of about 0.14 rad/s^2; used
+    when ``yaw_acceleration_std_radps2`` is 0."""
+    yaw_acceleration_std_radps2: float = 0.15
+    """Above 0: the yaw acceleration is a state, an Ornstein-Uhlenbeck process of this
+    stationary standard deviation and ``yaw_acceleration_correlation_s`` (Singer's manoeuvre
+    model), and the yaw rate its integral, in place of the random walk. A car's yaw rate is
+    smooth over a scan interval: at speed ``v`` its yaw acceleration is the lateral jerk over
+    ``v``, and road driving keeps the lateral jerk below about 0.9 m/s^3 (the comfort limit
+    road design uses for transition curves): 0.09 rad/s^2 at 10 m/s, 0.18 at 5 m/s. 0.15
+    rad/s^2 over 1 s covers town and road speeds; the random walk's 0.02 (rad/s)^2 per s let
+    the yaw rate move by 0.02 rad/s between two scans 19 ms apart."""
+    yaw_acceleration_correlation_s: float = 1.0
+    """Correlation time of the yaw acceleration [s]: a transition curve's length in time."""
     vehicle: VehicleModel = field(default_factory=VehicleModel)
     """The vehicle's lateral statement, the fusion's (:meth:`~radar_odom.fusion.base.VehicleModel.lateral`):
     the reference point slips outwards in turns, ``v_y = -D0 v_x |v_x| omega`` (``D0`` the
@@ -128,10 +140,10 @@ class FilterConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.vehicle, VehicleModel):
             raise ConfigError(f"FilterConfig.vehicle must be a VehicleModel, got {type(self.vehicle).__name__}")
-        for name in ("speed_noise", "yaw_rate_noise", "lateral_correlation_s", "reset_after_s",
+        for name in ("speed_noise", "yaw_rate_noise", "yaw_acceleration_correlation_s", "lateral_correlation_s", "reset_after_s",
                      "systematic_correlation_s", "twist_error_correlation_s"):
             _positive("FilterConfig", name, getattr(self, name))
-        for name in ("compliance_std_rad_per_mps2", "mounting_yaw_std_rad", "systematic_speed_std_mps",
+        for name in ("compliance_std_rad_per_mps2", "mounting_yaw_std_rad", "yaw_acceleration_std_radps2", "systematic_speed_std_mps",
                      "systematic_yaw_rate_std_radps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
@@ -163,10 +175,14 @@ class TwistUpdate:
     """The cornering compliance ``D`` and its standard deviation [rad per m/s^2]."""
     short_term_covariance: NDArray[np.float64] | None = None
     """(3, 3) covariance of the twist's error that does not persist beyond a few scans: the
-    yaw rate's as the Doppler sees it, without the slowly varying error ``b``
-    (:attr:`FilterConfig.systematic_yaw_rate_std_radps`); None: :attr:`covariance`."""
-    yaw_rate_bias_std: float = 0.0
-    """The standard deviation of ``b`` after the scan [rad/s]."""
+    yaw rate's without the part that follows the Doppler's slowly varying error ``b``
+    (:attr:`persistent_yaw_rate_std`); None: :attr:`covariance`."""
+    persistent_yaw_rate_std: float | None = None
+    """Standard deviation of the yaw rate's error that persists over a stretch of road
+    [rad/s]: with registrations, the part of it that follows the error of ``b``
+    (``P_wb^2 / P_bb``: all of ``b``'s while the Doppler alone carries the yaw rate, little
+    once registrations hold it); None: the stated
+    :attr:`FilterConfig.systematic_yaw_rate_std_radps`."""
     registration: YawRateMeasurement | None = None
     """The yaw rate from registering the scan against its radar's previous one, if any."""
     registration_accepted: bool = False
@@ -218,6 +234,10 @@ class PlanarTwistFilter:
         self.registrations = bool(registrations)
         self._bias: int | None = 4 + len(self._slot) if self.registrations else None
         n = 4 + len(self._slot) + self.registrations
+        self._yaw_acc: int | None = None
+        if self.config.yaw_acceleration_std_radps2 > 0:
+            self._yaw_acc = n
+            n += 1
         self._ekf = ExtendedKalmanFilter(dim_x=n, dim_z=2)
         self._ekf.x = np.zeros((n, 1))
         self._ekf.x[3, 0] = self.config.vehicle.slip_compliance_rad_per_mps2
@@ -229,6 +249,8 @@ class PlanarTwistFilter:
         self._ekf.P[4 : 4 + m, 4 : 4 + m] = self.config.mounting_yaw_std_rad**2 * (np.eye(m) - np.full((m, m), 1.0 / m))
         if self._bias is not None:
             self._ekf.P[self._bias, self._bias] = self.config.systematic_yaw_rate_std_radps**2
+        if self._yaw_acc is not None:
+            self._ekf.P[self._yaw_acc, self._yaw_acc] = self.config.yaw_acceleration_std_radps2**2
         self._time: float | None = None
         self._last_accepted: float | None = None
 
@@ -239,6 +261,12 @@ class PlanarTwistFilter:
         self._ekf.P[:3, :] = 0.0
         self._ekf.P[:, :3] = 0.0
         self._ekf.P[:3, :3] = np.diag(np.square(cfg.initial_std))
+        if self._yaw_acc is not None:
+            j = self._yaw_acc
+            self._ekf.x[j, 0] = 0.0
+            self._ekf.P[j, :] = 0.0
+            self._ekf.P[:, j] = 0.0
+            self._ekf.P[j, j] = cfg.yaw_acceleration_std_radps2**2
 
     def _predict(self, t: float) -> None:
         cfg = self.config
@@ -257,7 +285,16 @@ class PlanarTwistFilter:
         q = np.zeros((n, n))
         q[0, 0] = cfg.speed_noise * dt
         q[1, 1] = self._lateral_variance() * (1 - decay**2)
-        q[2, 2] = cfg.yaw_rate_noise * dt
+        if self._yaw_acc is None:
+            q[2, 2] = cfg.yaw_rate_noise * dt
+        else:
+            j, tau = self._yaw_acc, cfg.yaw_acceleration_correlation_s
+            decay_a = math.exp(-dt / tau)
+            f[2, j] = tau * (1 - decay_a)
+            f[j, j] = decay_a
+            qc = 2 * cfg.yaw_acceleration_std_radps2**2 / tau  # white jerk density
+            q[2, 2], q[2, j], q[j, 2] = qc * dt**3 / 3, qc * dt**2 / 2, qc * dt**2 / 2
+            q[j, j] = cfg.yaw_acceleration_std_radps2**2 * (1 - decay_a**2)
         if self._bias is not None:
             bias_decay = math.exp(-dt / cfg.systematic_correlation_s)
             f[self._bias, self._bias] = bias_decay
@@ -377,17 +414,17 @@ class PlanarTwistFilter:
                 self._ekf.P = (self._ekf.P + self._ekf.P.T) / 2
                 accepted = True
                 self._last_accepted = float(measured.time_s)
-        twist, cov, short = self._twist()
+        twist, cov, short, persistent = self._twist()
         d, d_var = float(self._ekf.x[3, 0]), float(self._ekf.P[3, 3])
         return TwistUpdate(
             float(measured.time_s), twist, cov, measured, accepted, nis, (d, math.sqrt(max(d_var, 0.0))),
-            short_term_covariance=short, yaw_rate_bias_std=self.doppler_yaw_rate_bias[1],
+            short_term_covariance=short, persistent_yaw_rate_std=persistent,
         )
 
-    def _twist(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """The twist ``(v_x, v_y, omega)`` (the slip put back), its covariance, and the covariance
-        of its short-term error (the yaw rate's as the Doppler sees it, ``omega + b``: without
-        the slowly varying ``b``)."""
+    def _twist(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float | None]:
+        """The twist ``(v_x, v_y, omega)`` (the slip put back), its covariance, the covariance of
+        its short-term error and the persistent yaw-rate error's standard deviation
+        (:class:`TwistUpdate`)."""
         vx, vy, w, d = (float(v) for v in self._ekf.x[:4, 0])
         n = self._ekf.x.shape[0]
         jac = np.zeros((3, n))
@@ -396,17 +433,22 @@ class PlanarTwistFilter:
         jac[2, 2] = 1.0
         twist = np.array([vx, vy - d * vx * abs(vx) * w, w])
         cov = jac @ self._ekf.P @ jac.T
-        if self._bias is not None:
-            jac[2, self._bias] = 1.0
-        short = jac @ self._ekf.P @ jac.T
-        return twist, (cov + cov.T) / 2, (short + short.T) / 2
+        cov = (cov + cov.T) / 2
+        if self._bias is None:
+            return twist, cov, cov, None
+        # The yaw rate's error regressed on b's: the part that persists as b does.
+        p_bb = float(self._ekf.P[self._bias, self._bias])
+        along = jac @ self._ekf.P[:, self._bias] / max(p_bb, 1e-30)  # (3,) error per unit error of b
+        persistent = p_bb * np.outer(along, along)
+        short = cov - persistent
+        return twist, cov, (short + short.T) / 2, math.sqrt(max(persistent[2, 2], 0.0))
 
     def state_update(self, previous: TwistUpdate, registration: YawRateMeasurement, accepted: bool) -> TwistUpdate:
         """``previous`` (the scan's update) with the filter's twist after a registration."""
-        twist, cov, short = self._twist()
+        twist, cov, short, persistent = self._twist()
         return replace(
             previous, twist=twist, covariance=cov, short_term_covariance=short,
-            yaw_rate_bias_std=self.doppler_yaw_rate_bias[1], registration=registration, registration_accepted=accepted,
+            persistent_yaw_rate_std=persistent, registration=registration, registration_accepted=accepted,
         )
 
 
@@ -454,7 +496,7 @@ def run_planar_odometry(
     filter_config: FilterConfig | None = None,
     initial_pose: NDArray[np.float64] | None = None,
     twist_filter: PlanarTwistFilter | None = None,
-    registration: RegistrationConfig | None = RegistrationConfig(),
+    registration: RegistrationConfig | None | str = "auto",
 ) -> Iterator[OdometryRecord]:
     """Online odometry over a stream of scans: one record per scan, each from the past only.
 
@@ -462,7 +504,18 @@ def run_planar_odometry(
     afterwards); default a new one from ``mountings`` and ``filter_config``.
     ``registration``: how each scan's static points are registered against its radar's
     previous scan for a yaw-rate measurement (:mod:`radar_odom.scan_registration`); None: the
-    Doppler alone."""
+    Doppler alone; ``"auto"`` (default): ``RegistrationConfig()``, unless a ``twist_filter``
+    made without registrations is given, then None."""
+    if isinstance(registration, str):
+        if registration != "auto":
+            raise ConfigError(
+                f"run_planar_odometry: registration must be a RegistrationConfig, None or 'auto', got {registration!r}"
+            )
+        registration = None if twist_filter is not None and not twist_filter.registrations else RegistrationConfig()
+    elif registration is not None and not isinstance(registration, RegistrationConfig):
+        raise ConfigError(
+            f"run_planar_odometry: registration must be a RegistrationConfig, None or 'auto', got {type(registration).__name__}"
+        )
     filt = twist_filter if twist_filter is not None else PlanarTwistFilter(
         mountings, filter_config, registrations=registration is not None
     )
@@ -491,7 +544,7 @@ def run_planar_odometry(
             # Only a scan the filter accepted gives static points; its own velocity and the
             # filter's yaw rate predict the motion since the radar's previous scan.
             static = measured.static if upd.accepted else None
-            yaw = register.measure(scan, static, measured.velocity_mps, float(upd.twist[2]))
+            yaw = register.measure(scan, static, measured.velocity_mps, float(upd.twist[2]), measured.covariance)
             if yaw is not None:
                 used, _ = filt.update_yaw_rate(yaw)
                 upd = filt.state_update(upd, yaw, used)
@@ -511,9 +564,15 @@ def run_planar_odometry(
             short = 0.5 * (_short_term(prev) + _short_term(upd))
             q[:3, :3] = spread * jt @ short @ jt.T
             slip = cfg.vehicle.slip_compliance_std_rad_per_mps2 * twist[0] ** 2 * abs(twist[2]) / lever
-            # The Doppler's slowly varying yaw-rate error at its current uncertainty (its prior
-            # without registrations).
-            target = np.array([sys_var[0], upd.yaw_rate_bias_std**2 + slip**2])
+            # The yaw rate's persistent error: the stated one, or with registrations the part
+            # that follows the Doppler's slowly varying error b. The compliance's uncertainty
+            # biases the Doppler's yaw rate in turns: stated without registrations, inside b
+            # (the Doppler's error the registrations separate) with them.
+            if upd.persistent_yaw_rate_std is None:
+                persistent = sys_var[1] + slip**2
+            else:
+                persistent = upd.persistent_yaw_rate_std**2
+            target = np.array([sys_var[0], persistent])
             q[3:, 3:] = np.diag(target * (1 - decay**2))
             cov = f @ cov @ f.T + q
             cov = (cov + cov.T) / 2

@@ -11,8 +11,11 @@ consecutive scans of the same radar, found by registering their static points, i
 measurement of the yaw rate, and the one that holds the heading over long stretches.
 
 The registration is a two-dimensional point-to-point ICP: nearest neighbours from
-:class:`scipy.spatial.cKDTree`, the rotation and translation of the matched pairs in closed form
-(the planar case of the Kabsch solution), the matching radius shrinking each iteration. It is
+:class:`scipy.spatial.cKDTree`, the matching radius shrinking each iteration, and the rotation
+of the matched pairs in closed form (the planar case of the Kabsch solution). By default the
+translation is not solved but held at the Doppler's (the scan's velocity times the interval,
+known to millimetres), and the rotation is solved about the sensor: the points' distance from the
+sensor is then the lever, and a translation across the view cannot pass for a rotation. It is
 written here rather than taken from a point-cloud library (Open3D, KISS-ICP) because the scans
 are planar and small (tens of points) and those libraries' registrations are three-dimensional
 and bring large binary dependencies for a few lines of arithmetic.
@@ -62,19 +65,26 @@ class RegistrationConfig:
     """Lower bound of the matched pairs' per-axis spread used for the rotation's uncertainty
     [m], so that a registration of a few almost identical points does not claim a perfect
     rotation."""
-    yaw_model_error_rad: float = 0.0025
-    """Rotation error per registration beyond the pairs' spread [rad]: the static scatterers are
-    not the same physical points from scan to scan (a pair's errors are correlated along a
-    facade), which the pairs' spread does not show. Calibrated on the first half of RadarScenes
-    sequence 105's front radars (normalised errors' robust spread 0.96-1.17) and checked on the
-    second (0.75-0.95), docs/real_recordings.md."""
+    yaw_model_error_rad: float = 0.002
+    """Rotation error per registration beyond the pairs' residuals [rad]: the static scatterers
+    are not the same physical points from scan to scan (a pair's errors are correlated along a
+    facade), which the residuals do not show. Chosen on the first half of RadarScenes sequence
+    105 (the normalised errors' RMS within the filter's gate 1.07 and 1.06 for the front radars,
+    1.19 and 1.39 for the side radars) and checked on the second (0.94, 0.84; 1.38, 1.18):
+    ``evaluation/registration_errors.py``, docs/real_recordings.md."""
     max_azimuth_sweep_rad: float = 0.05
-    """A registration whose points moved in azimuth by more than this on average gives no
-    measurement [rad]. Its premise, that an azimuth error depending on the azimuth moves a
-    scatterer alike in both scans, fails when the scatterer is seen at another azimuth: on
-    RadarScenes sequence 105 the side radars' registrations (points sweeping by ``v dt / r``,
-    0.06-0.3 rad) have yaw-rate errors growing with the sweep to 0.02-0.12 rad/s, the front
-    radars' (0.02-0.05 rad) stay within +-0.004 rad/s on average."""
+    """A registration whose points moved in azimuth (apart from the rotation: the parallax of the
+    translation) by more than this on average gives no measurement [rad]. Its premise, that an
+    azimuth error depending on the azimuth moves a scatterer alike in both scans, fails when
+    the scatterer is seen at another azimuth: on RadarScenes sequence 105 the side radars'
+    registrations with a parallax of 0.06-0.1 rad have median yaw-rate errors of -0.012 and
+    +0.019 rad/s, those below 0.06 rad within +-0.005, and the front radars' (mostly below
+    0.02 rad) within +-0.006 (``evaluation/registration_errors.py``)."""
+    translation_from_doppler: bool = True
+    """Hold the translation between the scans at the Doppler's (the scan's own velocity times the
+    interval, known to millimetres) and solve the rotation alone, about the sensor. False: the
+    rigid motion is solved whole, and the rotation is confounded with a translation across the
+    points' view, which drags a side-looking radar's registrations (its world passes across)."""
 
     def __post_init__(self) -> None:
         for name in ("initial_gate_m", "final_gate_m", "max_interval_s", "point_error_floor_m", "max_azimuth_sweep_rad"):
@@ -88,6 +98,10 @@ class RegistrationConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"RegistrationConfig.{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.translation_from_doppler, bool):
+            raise ConfigError(
+                f"RegistrationConfig.translation_from_doppler must be True or False, got {self.translation_from_doppler!r}"
+            )
         if self.min_pairs < 3:
             raise ConfigError(f"RegistrationConfig.min_pairs must be at least 3, got {self.min_pairs!r}")
         if self.final_gate_m > self.initial_gate_m:
@@ -105,12 +119,13 @@ class PlanarRegistration:
     translation_m: NDArray[np.float64]
     """(2,) [m]."""
     rotation_std_rad: float
-    """The rotation's standard deviation from the matched pairs' spread alone [rad]."""
+    """The rotation's standard deviation from the matched pairs' residuals alone [rad]."""
     n_pairs: int
     azimuth_sweep_rad: float
-    """How far the matched points moved in azimuth between the scans, averaged with the weights
-    the rotation gives them (their squared distance from the centroid) [rad]: 0 for a world
-    seen at the same azimuths in both scans, ``v dt / r`` for a radar looking across its motion."""
+    """How far the matched points moved in azimuth between the scans apart from the rotation
+    (the parallax of the sensor's translation), averaged with the weights the rotation gives
+    them (their squared distance from the centroid) [rad]: 0 for a world seen at the same
+    azimuths in both scans, about ``v dt / r`` for a radar looking across its motion."""
     scale_sensitivity_rad: float
     """The registration's response to an error of both scans' azimuth scale [rad per unit
     scale]: an error ``s`` turns it by ``s`` times this (of the order of the sweep)."""
@@ -127,6 +142,7 @@ def register_planar(
     initial_rotation_rad: float,
     initial_translation_m: NDArray[np.float64],
     config: RegistrationConfig | None = None,
+    translation_covariance: NDArray[np.float64] | None = None,
 ) -> PlanarRegistration | None:
     """Point-to-point ICP of two planar point sets, from an initial guess.
 
@@ -137,6 +153,10 @@ def register_planar(
     initial_rotation_rad, initial_translation_m
         The guess (from the Doppler twist).
     config : RegistrationConfig, optional
+    translation_covariance : (2, 2) array, optional
+        Given: the translation is known (``initial_translation_m``, with this covariance [m^2])
+        and only the rotation is solved, about the points' origin (the sensor); its
+        uncertainty carries the translation's. None: the rigid motion is solved whole.
 
     Returns
     -------
@@ -156,6 +176,11 @@ def register_planar(
     tree = cKDTree(q)
     angle = float(initial_rotation_rad)
     t = np.asarray(initial_translation_m, dtype=np.float64).reshape(2)
+    known = translation_covariance is not None
+    if known:
+        t_cov = np.asarray(translation_covariance, dtype=np.float64)
+        if t_cov.shape != (2, 2) or not np.all(np.isfinite(t_cov)):
+            raise DataFormatError(f"register_planar: translation_covariance must be a finite (2, 2) array, got {t_cov!r}")
     gate = cfg.initial_gate_m
     a = b = None
     for _ in range(cfg.max_iterations):
@@ -165,34 +190,56 @@ def register_planar(
         if np.count_nonzero(hit) < cfg.min_pairs:
             return None
         a, b = p[hit], q[idx[hit]]
-        ca, cb = a.mean(axis=0), b.mean(axis=0)
-        new_angle = _closed_form(a, b)
-        new_t = cb - _rot(new_angle) @ ca
+        if known:
+            new_angle, new_t = _rotation_about_origin(a, b - t), t
+        else:
+            new_angle = _closed_form(a, b)
+            new_t = b.mean(axis=0) - _rot(new_angle) @ a.mean(axis=0)
         converged = abs(new_angle - angle) < 1e-7 and float(np.max(np.abs(new_t - t))) < 1e-6
         angle, t = new_angle, new_t
         if converged and gate <= cfg.final_gate_m:
             break
         gate = max(cfg.final_gate_m, 0.8 * gate)
     assert a is not None and b is not None
-    # The rotation's uncertainty: the pairs' residual spread over their spread about the centroid
-    # (the closed form's sensitivity), each residual's axes treated as independent.
+    # The rotation's uncertainty from the pairs' residuals, each pair with its own (a sandwich
+    # estimate: the closed form's rotation moves by sum(c_i x r_i) / sum |c_i|^2 for residuals
+    # r_i at levers c_i from the centroid, so radar points whose cross-range error grows with
+    # the range count as they are), at least the floor's isotropic spread.
     resid = b - (a @ _rot(angle).T + t)
-    dof = max(2 * len(a) - 3, 1)
-    sigma = max(math.sqrt(float(np.sum(resid**2)) / dof), cfg.point_error_floor_m)
-    lever = np.sum((a - a.mean(axis=0)) ** 2, axis=1)
+    c = a if known else a - a.mean(axis=0)  # the levers: about the sensor, or the centroid
+    lever = np.sum(c**2, axis=1)
     spread = float(np.sum(lever))
-    moved = np.angle(np.exp(1j * (np.arctan2(b[:, 1], b[:, 0]) - np.arctan2(a[:, 1], a[:, 0]))))
+    n = len(a)
+    cross = c[:, 0] * resid[:, 1] - c[:, 1] * resid[:, 0]
+    sandwich = float(np.sum(cross**2)) * n / max(n - (1 if known else 3), 1) / max(spread, 1e-12) ** 2
+    floor = cfg.point_error_floor_m**2 / max(spread, 1e-12)
+    if known:
+        # A translation error dt turns the rotation about the origin by -n (mean(a) x dt) / spread.
+        mean_a = a.mean(axis=0)
+        g = -n / max(spread, 1e-12) * np.array([-mean_a[1], mean_a[0]])
+        sandwich += float(g @ t_cov @ g)
+    # How far the matched points moved in azimuth apart from the rotation itself (parallax).
+    moved = np.angle(np.exp(1j * (np.arctan2(b[:, 1], b[:, 0]) - np.arctan2(a[:, 1], a[:, 0]) - angle)))
     sweep = float(np.sum(lever * moved) / spread) if spread > 0 else 0.0
     # The closed form's response to an error of both scans' azimuth scale: the pairs' azimuths
     # scaled by 1 + eps, the rotation solved again.
     eps = 1e-3
-    sensitivity = (_closed_form(_scaled(a, eps), _scaled(b, eps)) - _closed_form(a, b)) / eps
-    return PlanarRegistration(angle, t, sigma / math.sqrt(max(spread, 1e-12)), int(len(a)), sweep, sensitivity)
+    if known:
+        sensitivity = (_rotation_about_origin(_scaled(a, eps), _scaled(b, eps) - t) - _rotation_about_origin(a, b - t)) / eps
+    else:
+        sensitivity = (_closed_form(_scaled(a, eps), _scaled(b, eps)) - _closed_form(a, b)) / eps
+    return PlanarRegistration(angle, t, math.sqrt(max(sandwich, floor)), n, sweep, sensitivity)
 
 
 def _closed_form(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
     """The rotation of the least-squares rigid motion ``b ~ R a + t`` [rad]."""
     h = (a - a.mean(axis=0)).T @ (b - b.mean(axis=0))
+    return math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
+
+
+def _rotation_about_origin(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+    """The rotation of the least-squares ``b ~ R a`` (no translation) [rad]."""
+    h = a.T @ b
     return math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
 
 
@@ -211,7 +258,8 @@ class YawRateMeasurement:
     """The current scan's time [s]."""
     sensor_id: int
     yaw_rate_radps: float
-    """Mean yaw rate over the interval [rad/s]."""
+    """The yaw rate at the scan's time [rad/s]: the interval's mean from the registration plus
+    half the change of the caller's yaw rate over the interval."""
     std_radps: float
     """Its standard deviation [rad/s]: the pairs' spread plus the model error, over the interval."""
     interval_s: float
@@ -254,7 +302,7 @@ class ScanRegistration:
             raise ConfigError(f"ScanRegistration: azimuth_scale_std must be a finite number >= 0, got {azimuth_scale_std!r}")
         self.config = config or RegistrationConfig()
         self.azimuth_scale_std = float(azimuth_scale_std)
-        self._last: dict[int, tuple[float, NDArray[np.float64]]] = {}
+        self._last: dict[int, tuple[float, NDArray[np.float64], float]] = {}
 
     def measure(
         self,
@@ -262,6 +310,7 @@ class ScanRegistration:
         static: NDArray[np.bool_] | None,
         sensor_velocity_mps: NDArray[np.float64],
         yaw_rate_radps: float,
+        velocity_covariance: NDArray[np.float64] | None = None,
     ) -> YawRateMeasurement | None:
         """Register the scan's static points against the radar's previous scan.
 
@@ -269,12 +318,18 @@ class ScanRegistration:
         ----------
         scan : Scan
         static : (n,) bool array or None
-            Which detections are static (the Doppler fit's inliers); None: the scan is not used
-            (its Doppler fit failed) and the radar's previous scan is forgotten.
+            Which detections are static (the Doppler fit's inliers); None: the scan is skipped
+            (its Doppler fit failed or the filter rejected it) and the radar's previous scan stays
+            the next one's reference, while it is recent enough (``max_interval_s``).
         sensor_velocity_mps : (2,) array
-            The sensor's velocity in its own frame, for the initial guess [m/s].
+            The sensor's velocity in its own frame (the scan's Doppler fit), for the initial guess
+            and, with ``translation_from_doppler``, the translation between the scans [m/s].
         yaw_rate_radps : float
-            The vehicle's yaw rate, for the initial guess [rad/s].
+            The vehicle's yaw rate now, for the initial guess, and, with the one given with the
+            radar's previous scan, to refer the interval's mean yaw rate to its end [rad/s].
+        velocity_covariance : (2, 2) array, optional
+            The velocity's covariance [(m/s)^2], carried into the rotation's uncertainty when the
+            translation is held at the Doppler's; None: taken as exact.
 
         Returns
         -------
@@ -283,11 +338,22 @@ class ScanRegistration:
         """
         cfg = self.config
         if static is None:
-            self._last.pop(scan.sensor_id, None)
             return None
+        static = np.asarray(static)
+        if static.dtype != np.bool_ or static.shape != scan.range_m.shape:
+            raise DataFormatError(
+                f"ScanRegistration.measure: static must be a boolean mask of the scan's {scan.range_m.size} "
+                f"detections, got {static.dtype} of shape {static.shape}"
+            )
+        velocity = np.asarray(sensor_velocity_mps, dtype=np.float64).reshape(-1)
+        if velocity.shape != (2,) or not np.all(np.isfinite(velocity)) or not math.isfinite(yaw_rate_radps):
+            raise DataFormatError(
+                "ScanRegistration.measure: expected a finite (2,) sensor velocity and a finite yaw rate, got "
+                f"{sensor_velocity_mps!r} and {yaw_rate_radps!r}"
+            )
         pts = sensor_points(scan, static)
         previous = self._last.get(scan.sensor_id)
-        self._last[scan.sensor_id] = (scan.time_s, pts)
+        self._last[scan.sensor_id] = (scan.time_s, pts, float(yaw_rate_radps))
         if previous is None:
             return None
         dt = scan.time_s - previous[0]
@@ -296,12 +362,17 @@ class ScanRegistration:
         # Points fixed in the world seen from the sensor after it moved by v dt and turned by
         # omega dt: q = R(-omega dt) (p - v dt), to first order in the interval.
         rot0 = -float(yaw_rate_radps) * dt
-        t0 = -_rot(rot0) @ (np.asarray(sensor_velocity_mps, dtype=np.float64).reshape(2) * dt)
-        reg = register_planar(previous[1], pts, rot0, t0, cfg)
+        t0 = -_rot(rot0) @ (velocity * dt)
+        t_cov = None
+        if cfg.translation_from_doppler:
+            v_cov = np.zeros((2, 2)) if velocity_covariance is None else np.asarray(velocity_covariance, dtype=np.float64)
+            t_cov = dt**2 * _rot(rot0) @ v_cov @ _rot(rot0).T
+        reg = register_planar(previous[1], pts, rot0, t0, cfg, translation_covariance=t_cov)
         if reg is None or abs(reg.azimuth_sweep_rad) > cfg.max_azimuth_sweep_rad:
             return None
         scale = self.azimuth_scale_std * reg.scale_sensitivity_rad
         std = math.sqrt(reg.rotation_std_rad**2 + scale**2 + cfg.yaw_model_error_rad**2) / dt
-        return YawRateMeasurement(
-            scan.time_s, scan.sensor_id, -reg.rotation_rad / dt, std, dt, reg.n_pairs, reg.azimuth_sweep_rad
-        )
+        # The registration gives the interval's mean yaw rate; referred to the interval's end with
+        # the yaw rate's change over it that the caller's estimates show (both from the past).
+        rate = -reg.rotation_rad / dt + 0.5 * (float(yaw_rate_radps) - previous[2])
+        return YawRateMeasurement(scan.time_s, scan.sensor_id, rate, std, dt, reg.n_pairs, reg.azimuth_sweep_rad)

@@ -35,19 +35,27 @@ def _pair(rng, n=60, rotation=0.004, translation=(-1.1, 0.05), noise=0.05):
     return prev, cur
 
 
-def test_register_planar_recovers_a_known_motion_with_a_consistent_uncertainty():
-    """200 seeded pairs, 5 cm point noise, a guess 3 mrad and 5 cm off: the rotation is unbiased
-    and its error over the claimed standard deviation (pairs' spread only) has unit spread."""
+@pytest.mark.parametrize("known_translation", [False, True])
+def test_register_planar_recovers_a_known_motion_with_a_consistent_uncertainty(known_translation):
+    """200 seeded pairs, 5 cm point noise, a rotation guess 3 mrad off (and, solving the
+    translation, 5 cm off; held, the translation known to 1 cm): the rotation is unbiased and
+    its error over the claimed standard deviation (the pairs' residuals, and the translation's
+    uncertainty when held) has unit spread."""
     cfg = RegistrationConfig(yaw_model_error_rad=0.0)
     z, err = [], []
     for seed in range(200):
         rng = np.random.default_rng(seed)
         prev, cur = _pair(rng)
-        reg = register_planar(prev, cur, 0.004 + 0.003, np.array([-1.05, 0.0]), cfg)
+        if known_translation:
+            t_err = rng.normal(0.0, 0.01, 2)
+            reg = register_planar(prev, cur, 0.004 + 0.003, np.array([-1.1, 0.05]) + t_err, cfg,
+                                  translation_covariance=1e-4 * np.eye(2))
+        else:
+            reg = register_planar(prev, cur, 0.004 + 0.003, np.array([-1.05, 0.0]), cfg)
+            np.testing.assert_allclose(reg.translation_m, [-1.1, 0.05], atol=0.05)
         assert reg is not None and reg.n_pairs >= 57  # a pair may share its nearest neighbour
         err.append(reg.rotation_rad - 0.004)
         z.append((reg.rotation_rad - 0.004) / reg.rotation_std_rad)
-        np.testing.assert_allclose(reg.translation_m, [-1.1, 0.05], atol=0.05)
     err, z = np.asarray(err), np.asarray(z)
     assert abs(err.mean()) < 3 * err.std() / math.sqrt(err.size)
     assert 0.8 < z.std() < 1.25
@@ -98,14 +106,28 @@ def test_scan_registration_keeps_one_scan_per_radar_and_gives_a_yaw_rate():
     assert reg.measure(_scan(prev, 1.0), static, np.array([15.0, 0.0]), 0.1) is None  # first scan
     m = reg.measure(_scan(cur, 1.075), static, np.array([15.0, 0.0]), 0.1)
     assert isinstance(m, YawRateMeasurement)
-    assert m.yaw_rate_radps == pytest.approx(0.1, abs=3 * m.std_radps)
     assert m.std_radps >= RegistrationConfig().yaw_model_error_rad / 0.075
     assert m.interval_s == pytest.approx(0.075)
-    # Another radar does not register against radar 2's scan; a gap or a failed scan breaks the chain.
+    # Another radar does not register against radar 2's scan; a gap breaks the chain.
     assert reg.measure(_scan(cur, 1.08, sid=3), static, np.array([15.0, 0.0]), 0.1) is None
     assert reg.measure(_scan(cur, 1.5), static, np.array([15.0, 0.0]), 0.1) is None
-    assert reg.measure(_scan(cur, 1.55), None, np.array([15.0, 0.0]), 0.1) is None
-    assert reg.measure(_scan(cur, 1.6), static, np.array([15.0, 0.0]), 0.1) is None
+
+
+def test_the_yaw_rate_comes_from_the_points_not_the_guess_and_a_skipped_scan_keeps_the_reference():
+    """No model error, a guess 0.05 rad/s off: the measured yaw rate is the true one within the
+    pairs' uncertainty (about 0.002 rad/s here), far from the guess. A scan skipped (None) in
+    between leaves the earlier scan the reference, over the longer interval."""
+    rng = np.random.default_rng(5)
+    prev, cur = _pair(rng, rotation=-0.1 * 0.15, translation=(-15 * 0.15, 0.0), noise=0.02)
+    static = np.ones(len(prev), bool)
+    reg = ScanRegistration(RegistrationConfig(yaw_model_error_rad=0.0, max_azimuth_sweep_rad=1.0))
+    v = np.array([15.0, 0.0])
+    assert reg.measure(_scan(prev, 1.0), static, v, 0.05) is None
+    assert reg.measure(_scan(prev, 1.075), None, v, 0.05) is None  # skipped: not the new reference
+    m = reg.measure(_scan(cur, 1.15), static, v, 0.05)
+    assert m is not None and m.interval_s == pytest.approx(0.15)
+    assert m.std_radps < 0.01
+    assert abs(m.yaw_rate_radps - 0.1) < 4 * m.std_radps  # the guess was 0.05 away
 
 
 def test_a_registration_whose_points_swept_too_far_in_azimuth_gives_nothing():
@@ -135,14 +157,18 @@ def test_the_filter_takes_registrations_only_when_made_for_them_and_gates_outlie
     used, _ = filt.update_yaw_rate(YawRateMeasurement(0.6, 2, w0 + 0.02, 0.03, 0.075, 50, 0.01))
     assert used and filt._twist()[0][2] > w0
     with pytest.raises(ConfigError, match="registrations"):
-        list(run_planar_odometry([], MOUNTINGS, twist_filter=PlanarTwistFilter(MOUNTINGS)))
+        list(run_planar_odometry([], MOUNTINGS, twist_filter=PlanarTwistFilter(MOUNTINGS), registration=RegistrationConfig()))
+    with pytest.raises(ConfigError, match="'auto'"):
+        list(run_planar_odometry([], MOUNTINGS, registration="on"))
+    # "auto" follows a given filter: none made for registrations, none run.
+    assert list(run_planar_odometry([], MOUNTINGS, twist_filter=PlanarTwistFilter(MOUNTINGS))) == []
 
 
 def test_registration_removes_the_yaw_rate_bias_of_a_common_mounting_error(tmp_path):
     """All four radars mounted 3 mrad off their stated yaw, a 40-s drive through a static world:
     the Doppler sees a yaw-rate bias of about v delta / x (15 m/s, 3.7 m: 0.012 rad/s) and
     drifts; registering consecutive scans, which no mounting error turns, removes it
-    (measured: Doppler alone -0.015 rad/s and 17.5 %, registered -0.001 rad/s and 1.1 %)."""
+    (measured: Doppler alone -0.015 rad/s and 17.4 %, registered -0.0004 rad/s and 0.6 %)."""
     seq = write_recording(tmp_path, duration_s=40.0, world_points=1500, noise_mps=0.03,
                           mounting_yaw_errors_rad={sid: 0.003 for sid in MOUNTINGS})
     ds = open_dataset(seq)
@@ -155,3 +181,21 @@ def test_registration_removes_the_yaw_rate_bias_of_a_common_mounting_error(tmp_p
     assert registered["registrations_accepted"] > 0.5 * registered["scans"] / 2  # the front radars' at least
     # Uncertainty: never overconfident on a world cleaner than the stated model error.
     assert r["twist_nees_mean"] < 4.0 and r["pose_nees_mean"] < 6.0
+
+
+def test_bad_registration_inputs_get_clear_errors():
+    reg = ScanRegistration()
+    scan = Scan(0.0, 2, np.full(10, 20.0), np.linspace(-0.5, 0.5, 10), np.zeros(10))
+    with pytest.raises(DataFormatError, match="boolean mask of the scan's 10 detections"):
+        reg.measure(scan, np.ones(9, bool), np.array([15.0, 0.0]), 0.0)
+    with pytest.raises(DataFormatError, match="finite"):
+        reg.measure(scan, np.ones(10, bool), np.array([np.nan, 0.0]), 0.0)
+    with pytest.raises(DataFormatError, match="finite"):
+        reg.measure(scan, np.ones(10, bool), np.array([15.0, 0.0]), math.inf)
+    with pytest.raises(DataFormatError, match="must not be negative"):
+        Scan(0.0, 2, np.array([5.0, -1.0]), np.zeros(2), np.zeros(2))
+    with pytest.raises(ConfigError, match="final_gate_m"):
+        RegistrationConfig(final_gate_m=2.0)
+    with pytest.raises(ConfigError, match="translation_from_doppler"):
+        RegistrationConfig(translation_from_doppler=1)
+

@@ -71,6 +71,11 @@ class Scan:
                     f"Scan.{name}: expected a 1-D array of {n if n is not None else 'n'} detections, got shape {arr.shape}"
                 )
             n = arr.shape[0]
+            if name == "range_m" and np.any(arr < 0):
+                raise DataFormatError(
+                    f"Scan.range_m: ranges must not be negative, got {int(np.count_nonzero(arr < 0))} below 0 "
+                    f"(smallest {float(np.nanmin(arr)):.3f} m)"
+                )
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
 
