@@ -81,7 +81,9 @@ class FilterConfig:
     ``v``, and road driving keeps the lateral jerk below about 0.9 m/s^3 (the comfort limit
     road design uses for transition curves): 0.09 rad/s^2 at 10 m/s, 0.18 at 5 m/s. 0.15
     rad/s^2 over 1 s covers town and road speeds; the random walk's 0.02 (rad/s)^2 per s let
-    the yaw rate move by 0.02 rad/s between two scans 19 ms apart."""
+    the yaw rate move by 0.02 rad/s between two scans 19 ms apart. (The jerk over the current
+    speed, 0.05 rad/s^2 at 18 m/s, made the yaw rate lag on the simulated drive of the tests:
+    docs/real_recordings.md.)"""
     yaw_acceleration_correlation_s: float = 1.0
     """Correlation time of the yaw acceleration [s]: a transition curve's length in time."""
     vehicle: VehicleModel = field(default_factory=VehicleModel)
@@ -108,7 +110,8 @@ class FilterConfig:
     [rad]; above 0 these are states of the filter (constants), learned from the radars'
     agreement. Their mean is held at 0: it cannot be told from a lateral speed. 0: not estimated.
     On RadarScenes sequence 105 the estimates follow what the reference implies to within
-    0.35 mrad, and the drift is lower with them (docs/real_recordings.md)."""
+    0.6 mrad; the drift is lower with them for the Doppler alone, and about the same with the
+    registrations (docs/real_recordings.md)."""
     gate_probability: float = 0.999
     """A scan whose innovation's chi-square(2) exceeds this quantile is rejected, and so is a
     registration whose chi-square(1) does."""
@@ -250,7 +253,7 @@ class PlanarTwistFilter:
         if self._bias is not None:
             self._ekf.P[self._bias, self._bias] = self.config.systematic_yaw_rate_std_radps**2
         if self._yaw_acc is not None:
-            self._ekf.P[self._yaw_acc, self._yaw_acc] = self.config.yaw_acceleration_std_radps2**2
+            self._ekf.P[self._yaw_acc, self._yaw_acc] = self._yaw_acceleration_std() ** 2
         self._time: float | None = None
         self._last_accepted: float | None = None
 
@@ -266,7 +269,7 @@ class PlanarTwistFilter:
             self._ekf.x[j, 0] = 0.0
             self._ekf.P[j, :] = 0.0
             self._ekf.P[:, j] = 0.0
-            self._ekf.P[j, j] = cfg.yaw_acceleration_std_radps2**2
+            self._ekf.P[j, j] = self._yaw_acceleration_std() ** 2
 
     def _predict(self, t: float) -> None:
         cfg = self.config
@@ -292,9 +295,14 @@ class PlanarTwistFilter:
             decay_a = math.exp(-dt / tau)
             f[2, j] = tau * (1 - decay_a)
             f[j, j] = decay_a
-            qc = 2 * cfg.yaw_acceleration_std_radps2**2 / tau  # white jerk density
-            q[2, 2], q[2, j], q[j, 2] = qc * dt**3 / 3, qc * dt**2 / 2, qc * dt**2 / 2
-            q[j, j] = cfg.yaw_acceleration_std_radps2**2 * (1 - decay_a**2)
+            # The exact discretisation of the Ornstein-Uhlenbeck acceleration and its integral
+            # (white jerk of density qc; u = dt / tau).
+            sigma = self._yaw_acceleration_std()
+            qc = 2 * sigma**2 / tau
+            u, one, two = dt / tau, 1 - decay_a, 1 - decay_a**2
+            q[2, 2] = qc * tau**3 * (u - 2 * one + two / 2)
+            q[2, j] = q[j, 2] = qc * tau**2 * (one - two / 2)
+            q[j, j] = qc * tau / 2 * two
         if self._bias is not None:
             bias_decay = math.exp(-dt / cfg.systematic_correlation_s)
             f[self._bias, self._bias] = bias_decay
@@ -305,6 +313,11 @@ class PlanarTwistFilter:
         if self._last_accepted is not None and t - self._last_accepted > cfg.reset_after_s:
             self._reset_twist()
             self._last_accepted = None
+
+    def _yaw_acceleration_std(self) -> float:
+        """The yaw acceleration's stationary standard deviation [rad/s^2]."""
+        cfg = self.config
+        return float(cfg.yaw_acceleration_std_radps2)
 
     def _lateral_variance(self) -> float:
         """Stationary variance of ``v_y'`` [(m/s)^2]: the vehicle's lateral statement's, at the
@@ -358,9 +371,9 @@ class PlanarTwistFilter:
     def update_yaw_rate(self, measured: YawRateMeasurement) -> tuple[bool, float]:
         """Update with a registration's mean yaw rate since the radar's previous scan.
 
-        The measurement is the yaw rate ``omega`` itself, free of the Doppler's error ``b``,
-        the filter's current yaw rate standing for the interval's mean (its change over a
-        75-ms interval is below the registration's error). Returns whether it was accepted and its normalised innovation
+        The measurement is the yaw rate ``omega`` itself, free of the Doppler's error ``b``:
+        its mean over the interval ``dt`` ending now, ``omega - alpha dt / 2`` with the yaw
+        acceleration ``alpha`` as a state (the default), ``omega`` without it. Returns whether it was accepted and its normalised innovation
         squared; a measurement beyond the chi-square(1) gate is rejected, and so is any before
         the twist has been initialised by a scan.
         """
@@ -377,6 +390,8 @@ class PlanarTwistFilter:
         n = self._ekf.x.shape[0]
         h = np.zeros((1, n))
         h[0, 2] = 1.0
+        if self._yaw_acc is not None:
+            h[0, self._yaw_acc] = -0.5 * measured.interval_s
         x, p = self._ekf.x, self._ekf.P
         innovation = measured.yaw_rate_radps - float((h @ x)[0, 0])
         s = float((h @ p @ h.T)[0, 0]) + measured.std_radps**2
@@ -511,7 +526,18 @@ def run_planar_odometry(
             raise ConfigError(
                 f"run_planar_odometry: registration must be a RegistrationConfig, None or 'auto', got {registration!r}"
             )
-        registration = None if twist_filter is not None and not twist_filter.registrations else RegistrationConfig()
+        if twist_filter is not None and not twist_filter.registrations:
+            import warnings
+
+            warnings.warn(
+                "run_planar_odometry: the given twist filter was made without registrations=True, so the "
+                "Doppler alone runs; make it with PlanarTwistFilter(..., registrations=True) for the "
+                "registrations' yaw rate, or pass registration=None to say so",
+                stacklevel=2,
+            )
+            registration = None
+        else:
+            registration = RegistrationConfig()
     elif registration is not None and not isinstance(registration, RegistrationConfig):
         raise ConfigError(
             f"run_planar_odometry: registration must be a RegistrationConfig, None or 'auto', got {type(registration).__name__}"

@@ -70,7 +70,7 @@ class RegistrationConfig:
     are not the same physical points from scan to scan (a pair's errors are correlated along a
     facade), which the residuals do not show. Chosen on the first half of RadarScenes sequence
     105 (the normalised errors' RMS within the filter's gate 1.07 and 1.06 for the front radars,
-    1.19 and 1.39 for the side radars) and checked on the second (0.94, 0.84; 1.38, 1.18):
+    1.23 and 1.38 for the side radars) and checked on the second (0.94, 0.84; 1.37, 1.16):
     ``evaluation/registration_errors.py``, docs/real_recordings.md."""
     max_azimuth_sweep_rad: float = 0.05
     """A registration whose points moved in azimuth (apart from the rotation: the parallax of the
@@ -78,8 +78,8 @@ class RegistrationConfig:
     azimuth error depending on the azimuth moves a scatterer alike in both scans, fails when
     the scatterer is seen at another azimuth: on RadarScenes sequence 105 the side radars'
     registrations with a parallax of 0.06-0.1 rad have median yaw-rate errors of -0.012 and
-    +0.019 rad/s, those below 0.06 rad within +-0.005, and the front radars' (mostly below
-    0.02 rad) within +-0.006 (``evaluation/registration_errors.py``)."""
+    +0.019 rad/s, those below 0.06 rad within +-0.004, and the front radars' (mostly below
+    0.02 rad) within +-0.003 (``evaluation/registration_errors.py``)."""
     translation_from_doppler: bool = True
     """Hold the translation between the scans at the Doppler's (the scan's own velocity times the
     interval, known to millimetres) and solve the rotation alone, about the sensor. False: the
@@ -124,8 +124,9 @@ class PlanarRegistration:
     azimuth_sweep_rad: float
     """How far the matched points moved in azimuth between the scans apart from the rotation
     (the parallax of the sensor's translation), averaged with the weights the rotation gives
-    them (their squared distance from the centroid) [rad]: 0 for a world seen at the same
-    azimuths in both scans, about ``v dt / r`` for a radar looking across its motion."""
+    them (their squared lever: the distance from the sensor with the translation held, from
+    the centroid otherwise) [rad]: 0 for a world seen at the same azimuths in both scans, about
+    ``v dt / r`` for a radar looking across its motion."""
     scale_sensitivity_rad: float
     """The registration's response to an error of both scans' azimuth scale [rad per unit
     scale]: an error ``s`` turns it by ``s`` times this (of the order of the sweep)."""
@@ -258,10 +259,10 @@ class YawRateMeasurement:
     """The current scan's time [s]."""
     sensor_id: int
     yaw_rate_radps: float
-    """The yaw rate at the scan's time [rad/s]: the interval's mean from the registration plus
-    half the change of the caller's yaw rate over the interval."""
+    """The mean yaw rate over the interval ending at the scan's time [rad/s]."""
     std_radps: float
-    """Its standard deviation [rad/s]: the pairs' spread plus the model error, over the interval."""
+    """Its standard deviation [rad/s]: (R3) of docs/real_recordings.md, the pairs' residuals, the
+    translation's uncertainty, the azimuth-scale term and the model error, over the interval."""
     interval_s: float
     n_pairs: int
     azimuth_sweep_rad: float
@@ -302,7 +303,7 @@ class ScanRegistration:
             raise ConfigError(f"ScanRegistration: azimuth_scale_std must be a finite number >= 0, got {azimuth_scale_std!r}")
         self.config = config or RegistrationConfig()
         self.azimuth_scale_std = float(azimuth_scale_std)
-        self._last: dict[int, tuple[float, NDArray[np.float64], float]] = {}
+        self._last: dict[int, tuple[float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]] = {}
 
     def measure(
         self,
@@ -322,11 +323,11 @@ class ScanRegistration:
             (its Doppler fit failed or the filter rejected it) and the radar's previous scan stays
             the next one's reference, while it is recent enough (``max_interval_s``).
         sensor_velocity_mps : (2,) array
-            The sensor's velocity in its own frame (the scan's Doppler fit), for the initial guess
-            and, with ``translation_from_doppler``, the translation between the scans [m/s].
+            The sensor's velocity in its own frame (the scan's Doppler fit); its mean with the
+            previous scan's gives the initial guess and, with ``translation_from_doppler``, the
+            translation between the scans [m/s].
         yaw_rate_radps : float
-            The vehicle's yaw rate now, for the initial guess, and, with the one given with the
-            radar's previous scan, to refer the interval's mean yaw rate to its end [rad/s].
+            The vehicle's yaw rate, for the initial guess [rad/s].
         velocity_covariance : (2, 2) array, optional
             The velocity's covariance [(m/s)^2], carried into the rotation's uncertainty when the
             translation is held at the Doppler's; None: taken as exact.
@@ -351,28 +352,34 @@ class ScanRegistration:
                 "ScanRegistration.measure: expected a finite (2,) sensor velocity and a finite yaw rate, got "
                 f"{sensor_velocity_mps!r} and {yaw_rate_radps!r}"
             )
+        v_cov = np.zeros((2, 2)) if velocity_covariance is None else np.asarray(velocity_covariance, dtype=np.float64)
+        if v_cov.shape != (2, 2) or not np.all(np.isfinite(v_cov)):
+            raise DataFormatError(f"ScanRegistration.measure: velocity_covariance must be a finite (2, 2) array, got {v_cov!r}")
         pts = sensor_points(scan, static)
         previous = self._last.get(scan.sensor_id)
-        self._last[scan.sensor_id] = (scan.time_s, pts, float(yaw_rate_radps))
+        self._last[scan.sensor_id] = (scan.time_s, pts, velocity, v_cov)
         if previous is None:
             return None
         dt = scan.time_s - previous[0]
         if not (0 < dt <= cfg.max_interval_s):
             return None
-        # Points fixed in the world seen from the sensor after it moved by v dt and turned by
-        # omega dt: q = R(-omega dt) (p - v dt), to first order in the interval.
+        # Points fixed in the world seen from the sensor after it moved along an arc, turning by
+        # theta = omega dt at the interval's mean velocity v: the chord is R(theta / 2) v dt in
+        # the previous frame, so q = R(-theta) p - R(-theta / 2) v dt in the current one.
         rot0 = -float(yaw_rate_radps) * dt
-        t0 = -_rot(rot0) @ (velocity * dt)
+        mean_velocity = 0.5 * (previous[2] + velocity)
+        t0 = -_rot(rot0 / 2) @ (mean_velocity * dt)
         t_cov = None
         if cfg.translation_from_doppler:
-            v_cov = np.zeros((2, 2)) if velocity_covariance is None else np.asarray(velocity_covariance, dtype=np.float64)
-            t_cov = dt**2 * _rot(rot0) @ v_cov @ _rot(rot0).T
+            # The two scans' velocity errors persist from scan to scan: their mean's covariance
+            # is taken as theirs (fully correlated).
+            half = _rot(rot0 / 2)
+            t_cov = dt**2 * half @ (0.5 * (previous[3] + v_cov)) @ half.T
         reg = register_planar(previous[1], pts, rot0, t0, cfg, translation_covariance=t_cov)
         if reg is None or abs(reg.azimuth_sweep_rad) > cfg.max_azimuth_sweep_rad:
             return None
         scale = self.azimuth_scale_std * reg.scale_sensitivity_rad
         std = math.sqrt(reg.rotation_std_rad**2 + scale**2 + cfg.yaw_model_error_rad**2) / dt
-        # The registration gives the interval's mean yaw rate; referred to the interval's end with
-        # the yaw rate's change over it that the caller's estimates show (both from the past).
-        rate = -reg.rotation_rad / dt + 0.5 * (float(yaw_rate_radps) - previous[2])
-        return YawRateMeasurement(scan.time_s, scan.sensor_id, rate, std, dt, reg.n_pairs, reg.azimuth_sweep_rad)
+        return YawRateMeasurement(
+            scan.time_s, scan.sensor_id, -reg.rotation_rad / dt, std, dt, reg.n_pairs, reg.azimuth_sweep_rad
+        )

@@ -73,7 +73,7 @@ def test_register_planar_ignores_unmatched_points_and_fails_when_too_few_match()
         register_planar(prev[:, 0], cur, 0.0, np.zeros(2))
 
 
-def test_an_azimuth_offset_does_not_turn_a_registration_and_a_scale_error_turns_it_by_scale_times_sweep():
+def test_an_azimuth_offset_does_not_turn_a_registration_and_a_scale_error_turns_it_by_its_sensitivity():
     """The module's premise: a mounting (azimuth offset) error turns both scans alike; an
     azimuth-scale error s turns the registration by s times its stated sensitivity."""
     rng = np.random.default_rng(2)
@@ -160,15 +160,16 @@ def test_the_filter_takes_registrations_only_when_made_for_them_and_gates_outlie
         list(run_planar_odometry([], MOUNTINGS, twist_filter=PlanarTwistFilter(MOUNTINGS), registration=RegistrationConfig()))
     with pytest.raises(ConfigError, match="'auto'"):
         list(run_planar_odometry([], MOUNTINGS, registration="on"))
-    # "auto" follows a given filter: none made for registrations, none run.
-    assert list(run_planar_odometry([], MOUNTINGS, twist_filter=PlanarTwistFilter(MOUNTINGS))) == []
+    # "auto" follows a given filter: none made for registrations, none run, and it says so.
+    with pytest.warns(UserWarning, match="Doppler alone"):
+        assert list(run_planar_odometry([], MOUNTINGS, twist_filter=PlanarTwistFilter(MOUNTINGS))) == []
 
 
 def test_registration_removes_the_yaw_rate_bias_of_a_common_mounting_error(tmp_path):
     """All four radars mounted 3 mrad off their stated yaw, a 40-s drive through a static world:
     the Doppler sees a yaw-rate bias of about v delta / x (15 m/s, 3.7 m: 0.012 rad/s) and
     drifts; registering consecutive scans, which no mounting error turns, removes it
-    (measured: Doppler alone -0.015 rad/s and 17.4 %, registered -0.0004 rad/s and 0.6 %)."""
+    (measured: Doppler alone -0.015 rad/s and 17.4 %, registered -0.0007 rad/s and 0.8 %)."""
     seq = write_recording(tmp_path, duration_s=40.0, world_points=1500, noise_mps=0.03,
                           mounting_yaw_errors_rad={sid: 0.003 for sid in MOUNTINGS})
     ds = open_dataset(seq)
@@ -198,4 +199,60 @@ def test_bad_registration_inputs_get_clear_errors():
         RegistrationConfig(final_gate_m=2.0)
     with pytest.raises(ConfigError, match="translation_from_doppler"):
         RegistrationConfig(translation_from_doppler=1)
+
+
+@pytest.mark.parametrize("yaw_rate", [-0.4, 0.4])
+def test_a_steady_arc_is_registered_without_bias(yaw_rate):
+    """Noise-free: a radar 25 deg off the car's axis on a steady arc (10 m/s, +-0.4 rad/s), the
+    guess exact. The held translation is the arc's chord; using the end-of-interval rotation
+    instead would bias the yaw rate by about v dt / (2 r) of it (a few mrad/s here)."""
+    rng = np.random.default_rng(6)
+    world = np.column_stack([rng.uniform(3, 15, 80), rng.uniform(-10, 10, 80)])  # near: a large lever effect
+    dt, speed, yaw = 0.075, 10.0, math.radians(25)
+    v = speed * np.array([math.cos(yaw), -math.sin(yaw)])  # the sensor's velocity in its frame
+
+    def pose(t):
+        """Sensor position and heading in the first scan's frame after t on the arc."""
+        theta = yaw_rate * t
+        chord = np.array([math.sin(theta), 1 - math.cos(theta)]) / yaw_rate  # unit speed along x
+        vx, vy = v / speed
+        return speed * np.array([vx * chord[0] - vy * chord[1], vy * chord[0] + vx * chord[1]]), theta
+
+    def seen(t):
+        p, theta = pose(t)
+        return (world - p) @ _rot(theta)  # world points in the sensor frame at t (R(-theta) (w - p))
+
+    reg = ScanRegistration(RegistrationConfig(max_azimuth_sweep_rad=1.0))
+    static = np.ones(len(world), bool)
+    reg.measure(_scan(seen(0.0), 1.0), static, v, yaw_rate)
+    m = reg.measure(_scan(seen(dt), 1.0 + dt), static, v, yaw_rate)
+    assert m is not None
+    assert abs(m.yaw_rate_radps - yaw_rate) < 1e-4
+
+
+def test_the_yaw_acceleration_model_is_discretised_exactly():
+    """The Singer model's transition and process noise against the Van Loan discretisation of
+    the continuous model (yaw rate the integral of an Ornstein-Uhlenbeck acceleration), for a
+    scan interval and for a gap near the 1-s reset."""
+    from scipy.linalg import expm
+
+    from radar_odom.planar_odometry import FilterConfig
+
+    cfg = FilterConfig()
+    tau = cfg.yaw_acceleration_correlation_s
+    for dt in (0.019, 0.9):
+        filt = PlanarTwistFilter(MOUNTINGS, cfg)
+        filt.update(ScanVelocity(0.0, 2, np.array([9.06, -4.23]), np.eye(2) * 1e-3, 50, 60, True))
+        sigma = cfg.yaw_acceleration_std_radps2
+        assert sigma > 0
+        qc = 2 * sigma**2 / tau
+        filt._predict(dt)
+        j = filt._yaw_acc
+        f, q = filt._ekf.F[np.ix_([2, j], [2, j])], filt._ekf.Q[np.ix_([2, j], [2, j])]
+        a = np.array([[0.0, 1.0], [0.0, -1.0 / tau]])
+        big = expm(np.block([[-a, np.diag([0.0, qc])], [np.zeros((2, 2)), a.T]]) * dt)
+        phi = big[2:, 2:].T
+        np.testing.assert_allclose(f, phi, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(q, phi @ big[:2, 2:], rtol=1e-9, atol=1e-15)
+        assert np.all(np.linalg.eigvalsh(q) >= -1e-18)
 
