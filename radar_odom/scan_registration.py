@@ -204,8 +204,9 @@ def register_planar(
     assert a is not None and b is not None
     # The rotation's uncertainty from the pairs' residuals, each pair with its own (a sandwich
     # estimate: the closed form's rotation moves by sum(c_i x r_i) / sum |c_i|^2 for residuals
-    # r_i at levers c_i from the centroid, so radar points whose cross-range error grows with
-    # the range count as they are), at least the floor's isotropic spread.
+    # r_i at levers c_i from the sensor (translation held) or the centroid (solved), so radar
+    # points whose cross-range error grows with the range count as they are), at least the
+    # floor's isotropic spread.
     resid = b - (a @ _rot(angle).T + t)
     c = a if known else a - a.mean(axis=0)  # the levers: about the sensor, or the centroid
     lever = np.sum(c**2, axis=1)
